@@ -10,9 +10,13 @@ import sys
 import threading
 import time
 from dataclasses import asdict
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from common.shutdown import stop_event_on_signals
+
+if TYPE_CHECKING:  # annotations only: this module stays cheap to import
+    from common.security import AccessPolicy
+    from common.session import SessionConfig
 
 logger = logging.getLogger(__name__)
 
@@ -151,19 +155,127 @@ def _logs_recover(args: argparse.Namespace) -> int:
 # -- router -------------------------------------------------------------------------------------
 
 
+ACCESS_POLICY_FIELDS: tuple[str, ...] = ("root", "robots", "infrastructure")
+
+
+def load_access_policy(path: str) -> AccessPolicy:
+    """The `common.security.AccessPolicy` in a JSON file (`cloudedge router --access-policy`):
+
+        {"root": "cloudedge", "robots": ["robot0", "robot1"], "infrastructure": ["cloud0", "netem", "recorder"]}
+
+    `root` (optional, default "cloudedge") is the key-space root; `robots` are robot ids, each the
+    certificate CN of its edge; `infrastructure` are the CNs of cloud servers, proxies, recorders.
+    Raises SessionConfigError naming the file, the field and what is valid."""
+    from common.errors import CommonError, SessionConfigError
+    from common.keys import KeySpace
+    from common.security import AccessPolicy
+
+    def bad(message: str) -> SessionConfigError:
+        return SessionConfigError(f"--access-policy {path}: {message}")
+
+    try:
+        with open(path, encoding="utf-8") as f:
+            data = json.load(f)
+    except OSError as exc:
+        raise bad(f"cannot read: {exc.strerror or exc}") from exc
+    except ValueError as exc:  # json.JSONDecodeError, UnicodeDecodeError
+        raise bad(f"not valid JSON: {exc}") from exc
+    if not isinstance(data, dict):
+        raise bad(f"must be a JSON object with fields {', '.join(ACCESS_POLICY_FIELDS)}, got {type(data).__name__}")
+    unknown = sorted(set(data) - set(ACCESS_POLICY_FIELDS))
+    if unknown:
+        raise bad(f"unknown field(s) {', '.join(map(repr, unknown))}; valid fields: {', '.join(ACCESS_POLICY_FIELDS)}")
+    root = data.get("root", "cloudedge")
+    if not isinstance(root, str):
+        raise bad(f"field 'root' must be a string (the key-space root, e.g. \"cloudedge\"), got {root!r}")
+    try:
+        keys = KeySpace(root)
+    except CommonError as exc:
+        raise bad(f"field 'root': {exc}") from exc
+    names: dict[str, tuple[str, ...]] = {}
+    for name in ("robots", "infrastructure"):
+        value = data.get(name, [])
+        if not isinstance(value, list) or not all(isinstance(x, str) for x in value):
+            raise bad(f"field {name!r} must be a list of strings (certificate common names), got {value!r}")
+        if len(set(value)) != len(value):
+            raise bad(f"field {name!r} lists a name twice: {value!r}")
+        if value:
+            try:  # each list on its own first, so the message names the field at fault
+                AccessPolicy(keys=keys, **{name: tuple(value)})
+            except CommonError as exc:
+                raise bad(f"field {name!r}: {exc}") from exc
+        names[name] = tuple(value)
+    try:
+        return AccessPolicy(keys=keys, robots=names["robots"], infrastructure=names["infrastructure"])
+    except CommonError as exc:  # both lists empty, or a name in both
+        raise bad(f"fields 'robots' and 'infrastructure': {exc}") from exc
+
+
+def router_session_config(args: argparse.Namespace) -> SessionConfig:
+    """The router's SessionConfig for `cloudedge router` arguments (TLS and access control
+    validated together: a secured router listens only on tls/ endpoints, and an access policy
+    needs mutual TLS, since identities are certificate common names)."""
+    import dataclasses
+    import os
+
+    from common.errors import SessionConfigError
+    from common.session import session_config_from_args
+
+    listen = list(args.listen or ["tcp/127.0.0.1:7447"])
+    tls_options = [name for name in ("tls_ca", "tls_cert", "tls_key") if getattr(args, name)]
+    if args.tls_server_auth_only and not tls_options:
+        raise SessionConfigError("--tls-server-auth-only needs --tls-ca, --tls-cert and --tls-key")
+    for name in tls_options:
+        if not os.path.isfile(getattr(args, name)):
+            raise SessionConfigError(f"--{name.replace('_', '-')}: no such file: {getattr(args, name)}")
+    tls_endpoints = [e for e in listen if e.startswith("tls/")]
+    if tls_options:
+        if not (args.tls_ca and args.tls_cert and args.tls_key):
+            missing = [f"--{n.replace('_', '-')}" for n in ("tls_ca", "tls_cert", "tls_key") if not getattr(args, n)]
+            raise SessionConfigError(f"a TLS router needs --tls-ca, --tls-cert and --tls-key; missing {', '.join(missing)}")
+        plain = [e for e in listen if not e.startswith("tls/")]
+        if plain:
+            raise SessionConfigError(
+                f"--listen {', '.join(plain)}: a TLS router listens only on tls/<host>:<port> endpoints "
+                "(a plain listener next to a TLS one would accept unauthenticated clients)")
+    elif tls_endpoints:
+        raise SessionConfigError(f"--listen {', '.join(tls_endpoints)} needs --tls-ca, --tls-cert and --tls-key")
+    policy = None
+    if args.access_policy is not None:
+        if not tls_options or args.tls_server_auth_only:
+            raise SessionConfigError(
+                "--access-policy needs mutual TLS (--tls-ca, --tls-cert, --tls-key, no --tls-server-auth-only): "
+                "the policy's identities are client certificate common names")
+        policy = load_access_policy(args.access_policy)
+    config = session_config_from_args(argparse.Namespace(**{**vars(args), "listen": listen}))
+    if policy is not None:
+        config = dataclasses.replace(config, extra=config.extra + policy.extra())
+    return config
+
+
 def _router(args: argparse.Namespace) -> int:
     from common.errors import CommonError
-    from common.session import LocalRouter
+    from common.session import open_session
 
     stop = stop_event_on_signals()
     try:
-        router = LocalRouter(tuple(args.listen or ["tcp/127.0.0.1:7447"]), lease_ms=args.lease_ms)
+        config = router_session_config(args)
+        session = open_session(config)
     except CommonError as exc:
         print(f"cloudedge router: {exc}", file=sys.stderr)
         return 2
-    with router:
-        print(f"zenoh router listening on {', '.join(router.config.listen)}", file=sys.stderr, flush=True)
-        stop.wait()
+    with session:
+        security = "plain"
+        if args.tls_cert:
+            security = "TLS, server-auth only" if args.tls_server_auth_only else "mutual TLS"
+        if args.access_policy:
+            security += f", access policy {args.access_policy}"
+        print(f"zenoh router listening on {', '.join(config.listen)} ({security})", file=sys.stderr, flush=True)
+        # Wait with a timeout: a signal delivered to one of zenoh's threads does not wake a main
+        # thread blocked in an untimed wait, and Python runs the handler only in the main thread
+        # (seen here: SIGINT ignored until the launcher's SIGKILL).
+        while not stop.wait(0.5):
+            pass
     return 0
 
 
@@ -232,9 +344,23 @@ def register(subparsers: Any) -> None:
     q.set_defaults(handler=_logs_recover)
 
     p = subparsers.add_parser(
-        "router", help="run a local zenoh router", description="A zenoh session in router mode (stand-in for zenohd).",
+        "router", help="run a local zenoh router (optionally TLS / mutual TLS with an access policy)",
+        description="A zenoh session in router mode (stand-in for zenohd). With --tls-* it listens on "
+                    "tls/<host>:<port> endpoints; with --access-policy it enforces per-robot access control "
+                    "on the clients' certificate common names. See docs/deployment.md.",
     )
     p.add_argument("--listen", action="append", default=[], metavar="ENDPOINT",
-                   help="endpoint to listen on (repeatable; default tcp/127.0.0.1:7447)")
+                   help="endpoint to listen on (repeatable; default tcp/127.0.0.1:7447; tls/<host>:<port> with --tls-*)")
     p.add_argument("--lease-ms", type=int, default=10_000, help="transport lease, ms (default: 10000)")
-    p.set_defaults(handler=_router)
+    tls = p.add_argument_group("TLS (same options as every other process; see common/security.py)")
+    tls.add_argument("--tls-ca", default=None, metavar="PEM", help="CA certificate that signed the clients' certificates")
+    tls.add_argument("--tls-cert", default=None, metavar="PEM", help="the router's certificate (SAN = its host name)")
+    tls.add_argument("--tls-key", default=None, metavar="PEM", help="private key of --tls-cert")
+    tls.add_argument("--tls-server-auth-only", action="store_true",
+                     help="accept clients without a certificate (default: mutual TLS, clients must present one "
+                          "signed by --tls-ca)")
+    p.add_argument("--access-policy", default=None, metavar="JSON",
+                   help='per-robot access control, a JSON file {"root": "cloudedge", "robots": [...], '
+                        '"infrastructure": [...]} (needs mutual TLS; see docs/deployment.md)')
+    # what session_config_from_args reads besides the options above: a router dials nobody
+    p.set_defaults(handler=_router, mode="router", connect=[], scouting=False)

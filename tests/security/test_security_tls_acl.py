@@ -1,6 +1,6 @@
 """TLS, mutual TLS and per-robot access control on real zenoh sessions over loopback.
 
-A throw-away CA and certificates are generated here with the openssl CLI (never committed).
+A throw-away CA and certificates are generated at test time with the openssl CLI (pki_support.py).
 Negative checks are ordered, not timed: a forbidden sample is sent *before* an allowed one
 on the same link, so by the time the allowed one arrives the forbidden one would have too.
 """
@@ -8,7 +8,6 @@ on the same link, so by the time the allowed one arrives the forbidden one would
 from __future__ import annotations
 
 import shutil
-import subprocess
 import threading
 from collections.abc import Iterator
 from pathlib import Path
@@ -19,52 +18,12 @@ from common.errors import SessionConfigError
 from common.keys import KeySpace, Side
 from common.security import AccessPolicy, TlsConfig
 from common.session import SessionConfig, free_tcp_port, open_session, wait_for_matching
+from pki_support import client, tls
 from runtime_support import wait_until
 
 KEYS = KeySpace("cesec")
-NAMES = ("router", "cloud0", "robot1", "robot2")
 
 pytestmark = pytest.mark.skipif(shutil.which("openssl") is None, reason="needs the openssl CLI")
-
-
-def _openssl(*args: str) -> None:
-    subprocess.run(["openssl", *args], check=True, capture_output=True, timeout=30)
-
-
-def _make_ca(directory: Path, name: str) -> None:
-    _openssl("req", "-x509", "-newkey", "ec", "-pkeyopt", "ec_paramgen_curve:P-256", "-nodes", "-days", "1",
-             "-keyout", str(directory / f"{name}.key"), "-out", str(directory / f"{name}.pem"), "-subj", f"/CN={name}")
-
-
-def _make_cert(directory: Path, ca: str, name: str) -> None:
-    ext = directory / f"{name}.ext"
-    ext.write_text("subjectAltName=DNS:localhost,IP:127.0.0.1\nextendedKeyUsage=serverAuth,clientAuth\n"
-                   "basicConstraints=CA:FALSE\n")
-    _openssl("req", "-newkey", "ec", "-pkeyopt", "ec_paramgen_curve:P-256", "-nodes",
-             "-keyout", str(directory / f"{name}.key"), "-out", str(directory / f"{name}.csr"), "-subj", f"/CN={name}")
-    _openssl("x509", "-req", "-in", str(directory / f"{name}.csr"), "-CA", str(directory / f"{ca}.pem"),
-             "-CAkey", str(directory / f"{ca}.key"), "-CAcreateserial", "-days", "1",
-             "-out", str(directory / f"{name}.pem"), "-extfile", str(ext))
-
-
-@pytest.fixture(scope="module")
-def pki(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    directory = tmp_path_factory.mktemp("pki")
-    _make_ca(directory, "ca")
-    for name in NAMES:
-        _make_cert(directory, "ca", name)
-    _make_ca(directory, "rogue-ca")  # a CA nobody trusts, for an impostor robot1
-    _make_cert(directory, "rogue-ca", "impostor")
-    return directory
-
-
-def tls(pki: Path, name: str, *, mutual: bool = True) -> TlsConfig:
-    return TlsConfig(ca_path=str(pki / "ca.pem"), cert_path=str(pki / f"{name}.pem"), key_path=str(pki / f"{name}.key"),
-                     mutual=mutual)
-
-
-def client(pki: Path, endpoint: str, tls_config: TlsConfig) -> SessionConfig:
-    return SessionConfig(mode="client", connect=(endpoint,), extra=tls_config.extra())
 
 
 @pytest.fixture()
