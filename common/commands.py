@@ -38,11 +38,30 @@ def _print(obj: dict[str, Any], as_json: bool, text: str) -> None:
 # -- record -------------------------------------------------------------------------------------
 
 
+def _check_output_path(option: str, path: str) -> str | None:
+    """Why `path` cannot be written as a file, or None (checked before any work starts)."""
+    import os
+
+    directory = os.path.dirname(os.path.abspath(path))
+    if os.path.isdir(path):
+        return f"{option} {path} is a directory; give a file path"
+    if not os.path.isdir(directory):
+        return f"{option} {path}: directory {directory} does not exist"
+    if not os.access(directory, os.W_OK):
+        return f"{option} {path}: directory {directory} is not writable"
+    return None
+
+
 def _record(args: argparse.Namespace) -> int:
     from common.errors import CommonError
-    from common.recorder import Recorder, RecorderConfig
+    from common.recorder import Recorder, RecorderConfig, write_stats_json
     from common.session import session_config_from_args
 
+    if args.stats_json is not None:
+        problem = _check_output_path("--stats-json", args.stats_json)
+        if problem:
+            print(f"cloudedge record: {problem}", file=sys.stderr)
+            return 2
     try:
         config = RecorderConfig(
             out_path=args.out, key_expr=args.keys, session=session_config_from_args(args),
@@ -69,11 +88,18 @@ def _record(args: argparse.Namespace) -> int:
                 print(f"record: {s.written} written, {s.dropped_queue_full} dropped, {s.undecodable} undecodable, "
                       f"{s.seq_gaps} seq gaps, {s.bytes_written / 1e6:.1f} MB", file=sys.stderr, flush=True)
     finally:
-        stats = recorder.close()
+        stats = recorder.close()  # SIGINT/SIGTERM end the loop above, so this runs on them too
+    code = 0
+    if args.stats_json is not None:
+        try:
+            write_stats_json(args.stats_json, stats)
+        except OSError as exc:
+            print(f"cloudedge record: --stats-json: cannot write {args.stats_json}: {exc}", file=sys.stderr)
+            code = 1
     _print(asdict(stats), args.json,
            f"recorded {stats.written} samples ({stats.bytes_written / 1e6:.2f} MB) in {stats.elapsed_s:.1f} s; "
            f"dropped {stats.dropped_queue_full}, undecodable {stats.undecodable}, seq gaps {stats.seq_gaps} -> {config.out_path}")
-    return 0
+    return code
 
 
 # -- replay -------------------------------------------------------------------------------------
@@ -271,9 +297,9 @@ def _router(args: argparse.Namespace) -> int:
         if args.access_policy:
             security += f", access policy {args.access_policy}"
         print(f"zenoh router listening on {', '.join(config.listen)} ({security})", file=sys.stderr, flush=True)
-        # Wait with a timeout: a signal delivered to one of zenoh's threads does not wake a main
-        # thread blocked in an untimed wait, and Python runs the handler only in the main thread
-        # (seen here: SIGINT ignored until the launcher's SIGKILL).
+        # A timed wait: with an untimed stop.wait() a TLS router here ignored SIGINT in 1 of 10
+        # starts (killed after 5 s), with this loop in 0 of 20 — presumably the signal lands on a
+        # zenoh thread, which does not wake the main thread's wait (only it runs the handler).
         while not stop.wait(0.5):
             pass
     return 0
@@ -303,6 +329,9 @@ def register(subparsers: Any) -> None:
     p.add_argument("--meta", action="append", default=[], metavar="KEY=VALUE", help="run metadata to store (repeatable)")
     p.add_argument("--status-interval-s", type=_positive_float, default=5.0, help="progress line period, s (default: 5)")
     p.add_argument("--json", action="store_true", help="print the final statistics as JSON")
+    p.add_argument("--stats-json", default=None, metavar="PATH",
+                   help="also write the final statistics as JSON to PATH, atomically (temp file + rename), "
+                        "on --duration-s and on SIGINT/SIGTERM")
     add_session_arguments(p)
     p.set_defaults(handler=_record)
 

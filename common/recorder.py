@@ -19,7 +19,9 @@ from __future__ import annotations
 
 import json
 import logging
+import os
 import queue
+import secrets
 import socket
 import threading
 from dataclasses import asdict, dataclass, field
@@ -214,6 +216,28 @@ class Recorder:
 
     def __exit__(self, *exc_info: object) -> None:
         self.close()
+
+
+def write_stats_json(path: str, stats: RecorderStats) -> None:
+    """Write `stats` as a JSON object to `path` atomically: a reader sees the previous file or the
+    complete new one, never a partial one (temp file in the same directory, fsync, os.replace)."""
+    directory, name = os.path.split(os.path.abspath(path))
+    tmp = os.path.join(directory, f".{name}.{os.getpid()}.{secrets.token_hex(4)}.tmp")
+    # os.open, not mkstemp: the file gets the usual 0o666 & ~umask, not mkstemp's 0o600
+    fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666)
+    try:
+        with os.fdopen(fd, "w", encoding="utf-8") as f:
+            json.dump(asdict(stats), f, indent=2, sort_keys=True)
+            f.write("\n")
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        try:
+            os.unlink(tmp)
+        except FileNotFoundError:
+            pass
+        raise
 
 
 def _feature_view(feature: Feature, received_ns: int) -> dict[str, Any]:
