@@ -33,7 +33,7 @@ services:
   netem:
     <<: *cloudedge
     command: ["netem", "--profile", "${NETEM_PROFILE:-rtt0}", "--mode", "client",
-              "--connect", "tcp/router:7447", "--json-stats", "/logs/netem.json"]
+              "--connect", "tcp/router:7447", "--stats-json", "/logs/netem.json"]
 
   recorder:
     <<: *cloudedge

@@ -4,7 +4,8 @@ Starts, as separate processes: a Zenoh router, the cloud server, the netem proxy
 and the edge — cloud, proxy, recorder and edge are clients of the router, so every sample
 crosses real sockets and the proxy sits on both directions.  Runs the episodes in real time,
 stops everything cleanly (SIGINT; SIGKILL only if a process hangs), and reports success,
-loop timing, feature age, the proxy's achieved delay and the recorder's counts.
+loop timing, feature age, the proxy's achieved delay and the recorder's counts (each process
+writes its final stats to a JSON file in the log directory; the summary reads those).
 """
 
 from __future__ import annotations
@@ -20,6 +21,9 @@ from cloudedge.launch import LaunchError, ManagedProcess, cloudedge_argv, stop_a
 from common.session import free_tcp_port
 
 logger = logging.getLogger(__name__)
+
+# What the processes write on exit (--stats-json / --json) and the summary reads.
+STATS_FILES: tuple[str, ...] = ("cloud.json", "netem.json", "recorder.json", "edge.json")
 
 
 @dataclass(frozen=True)
@@ -38,11 +42,8 @@ class DemoConfig:
     rt_priority: int = 10  # SCHED_FIFO priority of netem and the edge loop, the cloud's one below (0: normal)
 
 
-def run_demo(cfg: DemoConfig) -> dict[str, Any]:
-    log_dir = Path(cfg.log_dir)
-    log_dir.mkdir(parents=True, exist_ok=True)
-    port = free_tcp_port()
-    router_ep = f"tcp/127.0.0.1:{port}"
+def demo_processes(cfg: DemoConfig, log_dir: Path, router_ep: str) -> list[ManagedProcess]:
+    """The demo's processes in start order: router, recorder, netem, cloud, edge."""
     client = ["--mode", "client", "--connect", router_ep]
     router = ManagedProcess("router", cloudedge_argv("router", "--listen", router_ep), log_dir / "router.log")
     # one below the edge: the control loop preempts inference, inference preempts everything else
@@ -51,11 +52,12 @@ def run_demo(cfg: DemoConfig) -> dict[str, Any]:
         "cloud", "--policy", cfg.policy, "--stats-json", str(log_dir / "cloud.json"), "--rt-priority", cloud_rt,
         *client), log_dir / "cloud.log")
     netem = ManagedProcess("netem", cloudedge_argv(
-        "netem", "--profile", cfg.profile, "--seed", str(cfg.seed), "--json-stats", str(log_dir / "netem.json"),
+        "netem", "--profile", cfg.profile, "--seed", str(cfg.seed), "--stats-json", str(log_dir / "netem.json"),
         "--stats-period-s", "0", "--rt-priority", str(cfg.rt_priority), *client), log_dir / "netem.log")
     recorder = ManagedProcess("recorder", cloudedge_argv(
-        "record", "--out", str(log_dir / "run.mcap"), "--json", "--meta", f"task={cfg.task_id}",
-        "--meta", f"profile={cfg.profile}", "--meta", f"policy={cfg.policy}", *client), log_dir / "recorder.log")
+        "record", "--out", str(log_dir / "run.mcap"), "--stats-json", str(log_dir / "recorder.json"),
+        "--meta", f"task={cfg.task_id}", "--meta", f"profile={cfg.profile}", "--meta", f"policy={cfg.policy}",
+        *client), log_dir / "recorder.log")
     edge_args = [
         "edge", "--task", cfg.task_id, "--episodes", str(cfg.episodes), "--seed", str(cfg.seed),
         "--policy", cfg.policy, "--ttl-ms", str(cfg.ttl_ms), "--fallback", cfg.fallback,
@@ -67,6 +69,17 @@ def run_demo(cfg: DemoConfig) -> dict[str, Any]:
     if not cfg.video:
         edge_args.append("--no-video")
     edge = ManagedProcess("edge", cloudedge_argv(*edge_args), log_dir / "edge.log")
+    return [router, recorder, netem, cloud, edge]
+
+
+def run_demo(cfg: DemoConfig) -> dict[str, Any]:
+    log_dir = Path(cfg.log_dir)
+    log_dir.mkdir(parents=True, exist_ok=True)
+    for name in STATS_FILES:  # a previous run's summaries in the same log_dir must not pass for this run's
+        (log_dir / name).unlink(missing_ok=True)
+    port = free_tcp_port()
+    router, *others = demo_processes(cfg, log_dir, f"tcp/127.0.0.1:{port}")
+    edge = others[-1]
 
     started: list[ManagedProcess] = []
     t0 = time.monotonic()
@@ -74,7 +87,7 @@ def run_demo(cfg: DemoConfig) -> dict[str, Any]:
         router.start()
         started.append(router)
         wait_for_port(port, 30, router)
-        for p in (recorder, netem, cloud, edge):
+        for p in others:
             p.start(env={"MUJOCO_GL": "egl"})
             started.append(p)
         edge_rc = edge.popen.wait()  # type: ignore[union-attr]
@@ -96,20 +109,6 @@ def _read_json(path: Path) -> Any:
         return None
 
 
-def _recorder_stats(log_path: Path) -> Any:
-    """The recorder prints its final stats as one JSON object on stdout (its log's last object)."""
-    text = log_path.read_text(errors="replace") if log_path.exists() else ""
-    start = text.rfind("\n{")
-    return _read_json_text(text[start + 1:] if start >= 0 else text)
-
-
-def _read_json_text(text: str) -> Any:
-    try:
-        return json.loads(text)
-    except ValueError:
-        return None
-
-
 def _summary(cfg: DemoConfig, log_dir: Path, codes: dict[str, int | None], wall_s: float) -> dict[str, Any]:
     edge = _read_json(log_dir / "edge.json") or {}
     netem = _read_json(log_dir / "netem.json")
@@ -122,6 +121,6 @@ def _summary(cfg: DemoConfig, log_dir: Path, codes: dict[str, int | None], wall_
         "feature_age_ms_p95_worst": edge.get("feature_age_ms_p95_worst"),
         "ticks_fallback": edge.get("ticks_fallback"), "edge_rejected": edge.get("rejected"),
         "per_episode": edge.get("per_episode"), "netem": netem, "cloud": _read_json(log_dir / "cloud.json"),
-        "recorder": _recorder_stats(log_dir / "recorder.log"), "exit_codes": codes, "wall_s": round(wall_s, 1),
+        "recorder": _read_json(log_dir / "recorder.json"), "exit_codes": codes, "wall_s": round(wall_s, 1),
         "log_dir": str(log_dir), "videos": sorted(str(p) for p in log_dir.glob("*.mp4")),
     }

@@ -54,7 +54,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                    help="log a summary and put stats on the stats key this often (default 10; 0 = never)")
     p.add_argument("--decision-log", default=None, metavar="PATH",
                    help="write every decision (seq, due, released, dropped, reason) as JSON lines")
-    p.add_argument("--json-stats", default=None, metavar="PATH", help="write the final stats as JSON to PATH")
+    # --json-stats is the old spelling, kept (same dest) for existing scripts
+    p.add_argument("--stats-json", "--json-stats", dest="stats_json", default=None, metavar="PATH",
+                   help="write the final stats as JSON to PATH (--json-stats: old name, still accepted)")
     p.add_argument("--json", action="store_true", help="machine output: profiles / final stats as JSON on stdout")
     add_session_arguments(p)
     p.set_defaults(handler=_netem)
@@ -212,8 +214,8 @@ def _serve(args: argparse.Namespace, profile: Any, keys: Any, session_config: An
             decision_log.close()
         for sig, handler in previous.items():
             signal.signal(sig, handler)
-    if args.json_stats:
-        Path(args.json_stats).write_text(json.dumps(stats, indent=2), encoding="utf-8")
+    if args.stats_json:
+        Path(args.stats_json).write_text(json.dumps(stats, indent=2), encoding="utf-8")
     if args.json:
         print(json.dumps(stats, indent=2))
     else:
