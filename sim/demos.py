@@ -152,22 +152,15 @@ def load_demos(path: str | os.PathLike[str], *, tasks: Iterable[str] | None = No
     """Load every demo file under `path` (a file, a suite dir, or a parent of several).
 
     `tasks` keeps only those task ids; `max_episodes_per_task` keeps the first (by file
-    name order) so many episodes of each task.  Images are decoded from the stored JPEGs.
+    name order) so many episodes of each task.  Images are decoded from the stored JPEGs
+    straight into arrays preallocated from the files' step counts, so the peak memory is the
+    result's size (720 episodes: ≈ 7.5 GB), not twice it.
     """
     from common.mcap_log import iter_messages
 
     wanted = None if tasks is None else set(tasks)
     counts: dict[str, int] = {}
-    av: list[np.ndarray] = []
-    wr: list[np.ndarray] = []
-    pr: list[np.ndarray] = []
-    ac: list[np.ndarray] = []
-    ep_index: list[np.ndarray] = []
-    step_index: list[np.ndarray] = []
-    task_ids: list[str] = []
-    instructions: list[str] = []
-    seeds: list[int] = []
-    suites: list[str] = []
+    chosen: list[tuple[Path, dict[str, str], int]] = []
     for file in demo_files(path):
         meta = read_episode_metadata(file)
         task_id = meta["task_id"]
@@ -175,38 +168,66 @@ def load_demos(path: str | os.PathLike[str], *, tasks: Iterable[str] | None = No
             continue
         if max_episodes_per_task is not None and counts.get(task_id, 0) >= max_episodes_per_task:
             continue
-        steps = int(meta["steps"])
-        streams: dict[str, list] = {TOPIC_AGENTVIEW: [], TOPIC_WRIST: [], TOPIC_PROPRIO: [], TOPIC_ACTION: []}
-        for msg in iter_messages(file, topics=streams):
-            if msg.sequence != len(streams[msg.topic]):
+        try:
+            steps = int(meta["steps"])
+        except (KeyError, ValueError) as exc:
+            raise DemoFormatError(f"{file}: metadata 'steps' missing or not an integer") from exc
+        if steps <= 0:
+            raise DemoFormatError(f"{file}: metadata steps={steps} must be > 0")
+        counts[task_id] = counts.get(task_id, 0) + 1
+        chosen.append((file, meta, steps))
+    if not chosen:
+        raise DemoFormatError(f"no demo episodes found under {path}")
+    total = sum(steps for _, _, steps in chosen)
+    size = None  # image size, from the first image read
+    av = wr = None
+    pr = np.empty((total, 8), np.float32)
+    ac = np.empty((total, 7), np.float32)
+    episode = np.empty(total, np.int64)
+    step = np.empty(total, np.int64)
+    task_ids: list[str] = []
+    instructions: list[str] = []
+    seeds: list[int] = []
+    suites: list[str] = []
+    offset = 0
+    for index, (file, meta, steps) in enumerate(chosen):
+        seen = {TOPIC_AGENTVIEW: 0, TOPIC_WRIST: 0, TOPIC_PROPRIO: 0, TOPIC_ACTION: 0}
+        for msg in iter_messages(file, topics=seen):
+            n = seen[msg.topic]
+            if msg.sequence != n:
                 raise DemoFormatError(f"{file}: {msg.topic} step {msg.sequence} out of order")
+            if n >= steps:
+                raise DemoFormatError(f"{file}: more than the {steps} steps its metadata declares on {msg.topic}")
             try:
                 value = decode_jpeg(msg.value) if msg.kind == "image" else msg.value
             except WireValueError as exc:
                 raise DemoFormatError(f"{file}: {msg.topic} step {msg.sequence}: {exc}") from exc
-            streams[msg.topic].append(value)
-        if any(len(v) != steps for v in streams.values()):
-            raise DemoFormatError(
-                f"{file}: expected {steps} steps per stream, got {({k: len(v) for k, v in streams.items()})}"
-            )
-        index = len(task_ids)
-        counts[task_id] = counts.get(task_id, 0) + 1
-        av.append(np.stack(streams[TOPIC_AGENTVIEW]))
-        wr.append(np.stack(streams[TOPIC_WRIST]))
-        pr.append(np.stack(streams[TOPIC_PROPRIO]).astype(np.float32))
-        ac.append(np.stack(streams[TOPIC_ACTION]).astype(np.float32))
-        ep_index.append(np.full(steps, index, dtype=np.int64))
-        step_index.append(np.arange(steps, dtype=np.int64))
-        task_ids.append(task_id)
+            row = offset + n
+            if msg.kind == "image":
+                if av is None or wr is None:
+                    size = value.shape
+                    av = np.empty((total, *size), np.uint8)
+                    wr = np.empty((total, *size), np.uint8)
+                if value.shape != size:
+                    raise DemoFormatError(f"{file}: {msg.topic} step {n} image {value.shape}, expected {size}")
+                (av if msg.topic == TOPIC_AGENTVIEW else wr)[row] = value
+            else:
+                target = pr if msg.topic == TOPIC_PROPRIO else ac
+                arr = np.asarray(value, np.float32)
+                if arr.shape != target.shape[1:]:
+                    raise DemoFormatError(f"{file}: {msg.topic} step {n} has shape {arr.shape}, "
+                                          f"expected {target.shape[1:]}")
+                target[row] = arr
+            seen[msg.topic] = n + 1
+        if any(v != steps for v in seen.values()):
+            raise DemoFormatError(f"{file}: expected {steps} steps per stream, got {seen}")
+        episode[offset:offset + steps] = index
+        step[offset:offset + steps] = np.arange(steps)
+        offset += steps
+        task_ids.append(meta["task_id"])
         instructions.append(meta["instruction"])
         seeds.append(int(meta["seed"]))
         suites.append(meta["suite"])
-    if not task_ids:
-        raise DemoFormatError(f"no demo episodes found under {path}")
-
-    def cat(parts: Sequence[np.ndarray]) -> np.ndarray:
-        return np.concatenate(parts, axis=0)
-
-    return DemoArrays(agentview=cat(av), wrist=cat(wr), proprio=cat(pr), actions=cat(ac),
-                      episode=cat(ep_index), step=cat(step_index), task_id=task_ids,
-                      instruction=instructions, seed=seeds, suite=suites)
+    assert av is not None and wr is not None
+    return DemoArrays(agentview=av, wrist=wr, proprio=pr, actions=ac, episode=episode, step=step,
+                      task_id=task_ids, instruction=instructions, seed=seeds, suite=suites)
