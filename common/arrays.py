@@ -82,8 +82,9 @@ def from_descriptor(descriptor: Any, buffer: bytes | memoryview) -> np.ndarray:
             f"array of dtype {dtype_str} and shape {list(shape)} needs {expected_bytes} bytes, "
             f"buffer holds {len(buffer)}"
         )
-    array = np.frombuffer(buffer, dtype=dtype).reshape(shape)
-    array.flags.writeable = False
+    array = np.ndarray(shape, dtype, buffer)  # one call: a view with the shape (frombuffer+reshape is two)
+    if array.flags.writeable:  # a view of read-only bytes already is read-only
+        array.flags.writeable = False
     return array
 
 
@@ -93,22 +94,47 @@ _FLOAT_BITS = {
     4: (np.uint32, 0x7FFF_FFFF, 0x7F80_0000),
     8: (np.uint64, 0x7FFF_FFFF_FFFF_FFFF, 0x7FF0_0000_0000_0000),
 }
+# itemsize -> the byte values a little-endian float's most significant byte can take when the
+# value is certainly finite. fp16: that byte holds the sign and all 5 exponent bits, so a value
+# is NaN/inf exactly when (byte & 0x7C) == 0x7C. fp32/fp64: it holds the sign and the top 7
+# exponent bits, so (byte & 0x7F) != 0x7F proves finiteness (only |x| >= 2**127 resp. 2**1023,
+# NaN and inf have all 7 set; those few candidates get the exact check).
+_FINITE_TOP_BYTES = {
+    2: bytes(b for b in range(256) if b & 0x7C != 0x7C),
+    4: bytes(b for b in range(256) if b & 0x7F != 0x7F),
+    8: bytes(b for b in range(256) if b & 0x7F != 0x7F),
+}
 
 
-def all_finite(array: np.ndarray) -> bool:
-    """True when a float array holds no NaN/inf (non-float arrays always are).
-
-    Works on the bit pattern (|x| < exponent-all-ones), ~6x faster than np.isfinite on fp16.
-    """
-    if array.dtype.kind != "f" or array.size == 0:
-        return True
-    if array.size <= 64:  # small vectors: a Python loop beats numpy's per-call overhead
-        return all(map(math.isfinite, array.ravel().tolist()))
+def _all_finite_exact(array: np.ndarray) -> bool:
     if array.dtype.byteorder == ">" or not array.flags.c_contiguous:
         return bool(np.isfinite(array).all())
     view_type, mask, threshold = _FLOAT_BITS[array.dtype.itemsize]
     bits = array.view(view_type)
     return bool((bits & view_type(mask)).max() < threshold)
+
+
+def all_finite(array: np.ndarray) -> bool:
+    """True when a float array holds no NaN/inf (non-float arrays always are).
+
+    Looks only at each element's most significant byte (sign + exponent): a copy, a strided bytes
+    slice and `bytes.translate` with a table, all plain C loops, no numpy ufunc. Warm that is
+    slower than the bit-mask reduction (≈ 10 vs 2.4 µs for 56×256 fp16), but after an idle gap,
+    the regime of a 20 Hz loop on this shared VM, it measured ≈ 45–60 vs 100–115 µs (docs/wire.md
+    §7). Exact for fp16; for fp32/fp64 a hit only triggers the exact check.
+    """
+    dtype = array.dtype
+    if dtype.kind != "f" or array.size == 0:
+        return True
+    if array.size <= 64:  # small vectors (proprio): a Python loop beats any per-call setup
+        return all(map(math.isfinite, array.ravel().tolist()))
+    itemsize = dtype.itemsize
+    allowed = _FINITE_TOP_BYTES.get(itemsize)
+    if allowed is None or dtype.byteorder == ">" or not array.flags.c_contiguous:
+        return bool(np.isfinite(array).all())
+    if not array.tobytes()[itemsize - 1 :: itemsize].translate(None, allowed):  # C copies, no ufunc
+        return True
+    return itemsize != 2 and _all_finite_exact(array)
 
 
 def require_finite(name: str, array: np.ndarray) -> None:

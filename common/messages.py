@@ -134,14 +134,14 @@ def _array(
     obj: object, name: str, dtype: str, *, ndims: tuple[int, ...], shape: tuple[int, ...] | None = None,
     max_dims: tuple[int, ...] | None = None,
 ) -> None:
-    value = getattr(obj, name)
-    if not isinstance(value, np.ndarray):
+    value = original = getattr(obj, name)
+    if type(value) is not np.ndarray:
         try:
             value = np.asarray(value)
         except Exception as exc:
             raise WireValueError(f"{name} must be an array: {exc}") from exc
     want_dtype = _DTYPES[dtype]
-    if value.dtype != want_dtype:
+    if value.dtype is not want_dtype and value.dtype != want_dtype:  # builtin dtypes are singletons
         if value.dtype.kind not in "fiub":
             raise WireValueError(f"{name} must be numeric, got dtype {value.dtype}")
         with np.errstate(over="ignore", invalid="ignore"):  # overflow becomes inf, refused below
@@ -155,7 +155,8 @@ def _array(
     if not value.flags.c_contiguous:
         value = np.asarray(value, order="C")
     require_finite(name, value)
-    _set(obj, name, value)
+    if value is not original:
+        _set(obj, name, value)
 
 
 def _scalar_map(obj: object, name: str) -> None:

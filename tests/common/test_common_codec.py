@@ -126,14 +126,33 @@ def test_oversized_messages_are_rejected(index: int, extra: bytes) -> None:
         decode(ENCODED[index] + extra)
 
 
+CHECKSUMMED = [encode(m, checksum=True) for m in samples()]
+
+
 @settings(max_examples=500, deadline=None)
-@given(index=st.sampled_from(range(len(ENCODED))), data=st.data())
-def test_bit_flips_are_rejected(index: int, data) -> None:
-    blob = bytearray(ENCODED[index])
+@given(index=st.sampled_from(range(len(CHECKSUMMED))), data=st.data())
+def test_bit_flips_are_rejected_with_crc(index: int, data) -> None:
+    blob = bytearray(CHECKSUMMED[index])
     bit = data.draw(st.integers(0, len(blob) * 8 - 1))
     blob[bit // 8] ^= 1 << (bit % 8)
     with pytest.raises(WireError):
         decode(bytes(blob))
+
+
+@settings(max_examples=500, deadline=None)
+@given(index=st.sampled_from(range(len(ENCODED))), data=st.data())
+def test_bit_flips_without_crc_are_rejected_or_valid(index: int, data) -> None:
+    """Without the CRC (the default) a flip is caught by the framing and validation or yields a
+    valid message of the same kind; flips in the fixed header (flags, CRC field) are caught."""
+    blob = bytearray(ENCODED[index])
+    bit = data.draw(st.integers(0, len(blob) * 8 - 1))
+    blob[bit // 8] ^= 1 << (bit % 8)
+    try:
+        message = decode(bytes(blob))
+    except WireError:
+        return
+    assert bit >= FIXED_HEADER_BYTES * 8, "a flip in the fixed header went unnoticed"
+    assert message.KIND == samples()[index].KIND and decode(encode(message)) == message
 
 
 @settings(max_examples=300, deadline=None)
