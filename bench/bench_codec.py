@@ -1,9 +1,10 @@
 """Codec cost: encode+decode of a 56×256 fp16 feature and of a 128×128 JPEG frame message.
 
-    .venv/bin/python bench/bench_codec.py [--iterations 5000] [--json]
+    .venv/bin/python bench/bench_codec.py [--iterations 5000] [--gap-ms 0] [--checksum] [--json]
 
 Times are per message, µs (median and p99 over single calls, timed with perf_counter_ns).
 `--gap-ms 50` sleeps before each call, as a 20 Hz loop does: the cold-cache cost.
+`--checksum` encodes with the CRC-32 (`encode(..., checksum=True)`; the default sends none).
 """
 
 from __future__ import annotations
@@ -97,19 +98,21 @@ def main() -> int:
     parser.add_argument("--iterations", type=int, default=5000, help="timed calls per case (default: 5000)")
     parser.add_argument("--gap-ms", type=float, default=0.0,
                         help="sleep this long before each timed call (cold-cache cost, as in a paced loop)")
+    parser.add_argument("--checksum", action="store_true", help="encode with the CRC-32 (default: none)")
     parser.add_argument("--json", action="store_true", help="print results as JSON")
     args = parser.parse_args()
     gap_s = args.gap_ms / 1e3
+    crc = args.checksum
     results: dict[str, dict] = {}
     for name, message in (("feature_56x256_fp16", sample_feature()), ("frame_2x128x128_jpeg", sample_frame())):
-        data = encode(message)
+        data = encode(message, checksum=crc)
         results[name] = {
             "bytes": len(data),
-            "encode": _time_us(lambda m=message: encode(m), args.iterations, gap_s),
+            "encode": _time_us(lambda m=message: encode(m, checksum=crc), args.iterations, gap_s),
             "decode": _time_us(lambda d=data: decode(d), args.iterations, gap_s),
-            "encode_decode": _time_us(lambda m=message: decode(encode(m)), args.iterations, gap_s),
+            "encode_decode": _time_us(lambda m=message: decode(encode(m, checksum=crc)), args.iterations, gap_s),
         }
-    results["config"] = {"iterations": args.iterations, "gap_ms": args.gap_ms}
+    results["config"] = {"iterations": args.iterations, "gap_ms": args.gap_ms, "checksum": crc}
     if args.json:
         print(json.dumps(results, indent=2))
     else:
