@@ -22,6 +22,7 @@ logger = logging.getLogger(__name__)
 MODES: tuple[str, ...] = ("peer", "client", "router")
 _ENDPOINT = re.compile(r"(tcp|udp|tls|quic|ws|unixsock-stream)/(\[[0-9A-Fa-f:.]+\]|[A-Za-z0-9_.-]+):(\d{1,5})(#.*)?")
 _UNIX_ENDPOINT = re.compile(r"unixsock-stream/\S+")
+MAX_DROP_WAIT_US = 1_000_000  # a DROP put that may wait a second is a BLOCK put in disguise
 
 
 def _check_endpoints(name: str, endpoints: Any) -> tuple[str, ...]:
@@ -51,6 +52,16 @@ class SessionConfig:
     # publishers lose 654 of 8000 samples of 20 Hz × 8-robot traffic on this machine; 16 lost
     # none (bench/bench_recorder.py --congestion drop [--tx-queue-batches 16])
     tx_queue_batches: int = 16
+    # zenoh transport/link/tx/queue/congestion_control/drop/wait_before_drop (µs): how long a
+    # CongestionControl.DROP put (and a router forwarding one) waits for room in a full transmit
+    # queue before dropping; once a queue has dropped, zenoh drops further DROP samples at once
+    # until it drains (a put loop to a SIGSTOPped peer ran 342 000 puts in 3 s), so a frozen
+    # peer costs one wait, not one per sample. In 1-minute 8-robot soaks under load, 10 000 still
+    # lost frames before the router (the recorder missed them too); 50 000 (one 20 Hz period)
+    # lost none there (zenoh's default is 1000). The edge puts frames from a sender thread
+    # (zenoh releases the GIL while it waits), so the wait never lands on its control loop
+    # (docs/reliability.md, "Every lost sample counted and attributed").
+    drop_wait_us: int = 50_000
     extra: tuple[tuple[str, str], ...] = field(default=())  # raw (json5 path, json5 value) overrides
 
     def __post_init__(self) -> None:
@@ -65,6 +76,9 @@ class SessionConfig:
         if not isinstance(self.tx_queue_batches, int) or isinstance(self.tx_queue_batches, bool) \
                 or not 1 <= self.tx_queue_batches <= 1024:
             raise SessionConfigError(f"tx_queue_batches must be an int in [1, 1024], got {self.tx_queue_batches!r}")
+        if not isinstance(self.drop_wait_us, int) or isinstance(self.drop_wait_us, bool) \
+                or not 0 <= self.drop_wait_us <= MAX_DROP_WAIT_US:
+            raise SessionConfigError(f"drop_wait_us must be an int in [0, {MAX_DROP_WAIT_US}], got {self.drop_wait_us!r}")
         for item in self.extra:
             if not (isinstance(item, tuple) and len(item) == 2 and all(isinstance(x, str) for x in item)):
                 raise SessionConfigError(f"extra entries must be (path, json5 value) string pairs, got {item!r}")
@@ -83,6 +97,7 @@ class SessionConfig:
             ("transport/link/tx/lease", self.lease_ms),
             ("timestamping/enabled", self.timestamping),
             ("transport/link/tx/queue/size/data", self.tx_queue_batches),
+            ("transport/link/tx/queue/congestion_control/drop/wait_before_drop", self.drop_wait_us),
         ]
         try:
             for path, value in settings:
@@ -152,8 +167,8 @@ def declare_stream_publisher(
     session: Any, key_expr: str, *, express: bool = True, drop_when_congested: bool = True
 ) -> Any:
     """Publisher for latest-value streams (frames, features): by default drop rather than
-    block when the transmit queue stays full (zenoh waits ~1 ms first; on a loaded machine
-    this does lose samples — they show as sequence gaps), and send without batching delay
+    block when the transmit queue stays full (zenoh waits `SessionConfig.drop_wait_us` first,
+    50 ms by default; a put can therefore take that long: keep it off control loops), and send without batching delay
     (`express`). `drop_when_congested=False` blocks instead (logs, tests, replays)."""
     import zenoh
 
@@ -179,7 +194,7 @@ def wait_for_matching(publisher: Any, timeout_s: float) -> bool:
 
 
 def add_session_arguments(parser: Any, *, default_mode: str = "peer") -> None:
-    """Add --mode/--listen/--connect/--scouting/--lease-ms and the --tls-* options to an argparse parser."""
+    """Add --mode/--listen/--connect/--scouting/--lease-ms/--drop-wait-us and the --tls-* options to an argparse parser."""
     group = parser.add_argument_group("zenoh session")
     group.add_argument("--mode", default=default_mode, choices=MODES, help=f"zenoh session mode (default: {default_mode})")
     group.add_argument("--listen", action="append", default=[], metavar="ENDPOINT",
@@ -188,6 +203,9 @@ def add_session_arguments(parser: Any, *, default_mode: str = "peer") -> None:
                        help="endpoint to connect to, e.g. a router's tcp/127.0.0.1:7447 (repeatable)")
     group.add_argument("--scouting", action="store_true", help="enable multicast and gossip scouting (default: off)")
     group.add_argument("--lease-ms", type=int, default=10_000, help="transport lease, ms (default: 10000)")
+    group.add_argument("--drop-wait-us", type=int, default=SessionConfig.drop_wait_us, metavar="US",
+                       help="how long a drop-when-congested put waits for a full transmit queue before dropping, µs "
+                            f"(0..{MAX_DROP_WAIT_US}; default: {SessionConfig.drop_wait_us})")
     tls = parser.add_argument_group("zenoh TLS (for tls/<host>:<port> endpoints; see common/security.py)")
     tls.add_argument("--tls-ca", default=None, metavar="PEM", help="CA certificate that signed the peers' certificates")
     tls.add_argument("--tls-cert", default=None, metavar="PEM", help="this process's certificate (its CN is its identity)")
@@ -208,5 +226,5 @@ def session_config_from_args(args: Any) -> SessionConfig:
                           mutual=not getattr(args, "tls_server_auth_only", False)).extra()
     return SessionConfig(
         mode=args.mode, listen=tuple(args.listen), connect=tuple(args.connect), scouting=args.scouting, lease_ms=args.lease_ms,
-        extra=extra,
+        drop_wait_us=getattr(args, "drop_wait_us", SessionConfig.drop_wait_us), extra=extra,
     )
