@@ -60,8 +60,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     s = sub.add_parser(
         "soak", help="N synthetic robots against one cloud through the proxy for a long time",
         description="Memory growth of every process (RSS from /proc, after warm-up), loop-period percentiles, "
-                    "drops (frames sent/received/superseded, features published/received, netem drops) and "
-                    "feature-age percentiles. Robots run consecutive episodes of --steps steps.")
+                    "drops (frames sent/received/superseded, features published/received, netem drops), each "
+                    "hop's lost samples attributed to a counted cause (drops.attribution; what no counter covers "
+                    "is 'unexplained') and feature-age percentiles. Robots run consecutive episodes of --steps steps.")
     s.add_argument("--robots", type=_positive(int, "--robots"), default=8, help="simulated robots (default 8)")
     s.add_argument("--minutes", type=_positive(float, "--minutes"), default=10.0, help="duration (default 10)")
     s.add_argument("--warmup-s", type=_positive(float, "--warmup-s"), default=60.0,

@@ -158,6 +158,10 @@ def _cloud_main(args: argparse.Namespace) -> int:
     from common.shutdown import stop_event_on_signals
 
     stop = stop_event_on_signals()
+    if args.rt_priority:
+        from common.os_scheduling import enter_realtime
+
+        enter_realtime(args.rt_priority)  # before the session: its threads inherit the policy
     shape = tuple(int(x) for x in args.feature_shape.split(","))
     config = CloudConfig(server_id=args.server_id, checkpoint_dir="(synthetic)", side=Side.CLOUD,
                          keys=KeySpace(args.root), session=SessionConfig(mode="client", connect=(args.connect,)),
@@ -199,6 +203,8 @@ def _robot_main(args: argparse.Namespace) -> int:
             summaries.append(dataclasses.asdict(runner.run_episode(args.seed + k, stop)))
         out = {"robot_id": args.robot_id, "episodes": summaries, "rejected": runner.rejected(),
                "mailbox": runner.mailbox_counts()}
+    out["frames"] = runner.frame_counts()  # after close(): the sender has flushed its slot
+    out["superseded_frame_seqs"] = runner.superseded_frame_seqs()
     if args.summary:
         Path(args.summary).write_text(json.dumps(out, indent=2))
     return 0
@@ -213,6 +219,7 @@ def child_main(argv: Sequence[str] | None = None) -> int:
     c.add_argument("--server-id", default="cloud0")
     c.add_argument("--feature-shape", default="56,16", help="L,D of the features")
     c.add_argument("--stats-json", default=None)
+    c.add_argument("--rt-priority", type=int, default=0, help="SCHED_FIFO priority of the whole process (0: off)")
     c.set_defaults(fn=_cloud_main)
     r = sub.add_parser("robot", help="EdgeRunner on a synthetic scene")
     _session_args(r)
@@ -276,7 +283,10 @@ class System:
         client = ["--mode", "client", "--connect", ep]
         n = self._incarnation.get(role, 0)
         if role == "router":
-            return cloudedge_argv("router", "--listen", ep)
+            # under --rt-priority the router runs at the robots' priority (it stands for a dedicated
+            # zenohd host): a starved router stalls every stream at once
+            chrt = ["chrt", "-f", str(cfg.rt_priority)] if cfg.rt_priority else []
+            return chrt + cloudedge_argv("router", "--listen", ep)
         if role == "netem":
             return cloudedge_argv("netem", "--profile", HEALTHY_PROFILE, "--root", cfg.root, "--stats-period-s", "0",
                                   "--json-stats", str(cfg.out_dir / f"netem.{n}.json"),
@@ -286,11 +296,12 @@ class System:
                                   f"{cfg.root}/**", "--json", "--no-views", *client)
         if role == "cloud":
             stats = str(cfg.out_dir / f"cloud.{n}.json")
+            cloud_rt = str(max(0, cfg.rt_priority - 1))  # one below the robots, as `cloudedge demo` runs it
             if cfg.checkpoint:
                 return cloudedge_argv("cloud", "--checkpoint", cfg.checkpoint, "--root", cfg.root, "--stats-json",
-                                      stats, "--lease-ms", str(cfg.lease_ms), *client)
+                                      stats, "--lease-ms", str(cfg.lease_ms), "--rt-priority", cloud_rt, *client)
             return reliability_argv("cloud", "--connect", ep, "--root", cfg.root, "--stats-json", stats,
-                                    "--feature-shape", ",".join(map(str, cfg.feature_shape)))
+                                    "--feature-shape", ",".join(map(str, cfg.feature_shape)), "--rt-priority", cloud_rt)
         if role.startswith("robot"):
             log_dir = cfg.out_dir / f"{role}.{n}"
             return reliability_argv(
@@ -314,10 +325,35 @@ class System:
     def robot_names(self) -> list[str]:
         return [f"robot{i}" for i in range(self.cfg.robots)]
 
-    def start_all(self) -> None:
+    def start_all(self, ready_timeout_s: float = 120.0) -> None:
+        """Router, recorder, proxy and cloud; the robots only once the proxy answers and the cloud
+        is alive (a robot that starts first sends its first frames to a proxy not yet subscribed)."""
         self.start("router")
-        for role in (["recorder"] if self.cfg.record else []) + ["netem", "cloud", *self.robot_names]:
+        for role in (["recorder"] if self.cfg.record else []) + ["netem", "cloud"]:
             self.start(role)
+        self.wait_ready(ready_timeout_s)
+        for role in self.robot_names:
+            self.start(role)
+
+    def wait_ready(self, timeout_s: float) -> None:
+        """Wait until the proxy answers its stats query and a cloud liveliness token exists."""
+        from common.keys import KeySpace
+        from netem.proxy import stats_key
+
+        keys = KeySpace(self.cfg.root)
+        deadline = time.monotonic() + timeout_s
+        while not any(r.ok is not None for r in self.session().get(stats_key(keys, "netem"), timeout=2.0)):
+            if time.monotonic() > deadline or not self.processes["netem"].running:
+                raise LaunchError("the netem proxy never answered:\n" + self.processes["netem"].log_tail())
+            time.sleep(0.1)
+        alive = threading.Event()
+        sub = self.session().liveliness().declare_subscriber(keys.cloud_alive(), lambda s: alive.set(), history=True)
+        try:
+            if not alive.wait(max(0.0, deadline - time.monotonic())):
+                raise LaunchError("the cloud never declared its liveliness token:\n" + self.processes["cloud"].log_tail())
+        finally:
+            sub.undeclare()
+        self.mark("ready")
 
     def mark(self, what: str, **info: Any) -> int:
         now = time.time_ns()
@@ -431,6 +467,7 @@ class Tick:
     feature_age_ms: float  # -1: no feature held
     step: int
     late_ms: float = 0.0  # how late the tick started after its deadline (scheduling, not the fallback)
+    feature_age_steps: int = -1  # frames since the one the held feature answers; -1: none held
 
 
 @dataclass
@@ -457,7 +494,7 @@ def read_ticks(path: Path) -> tuple[list[Tick], McapCheck]:
             if m.topic.endswith("/tick"):
                 v = m.value
                 ticks.append(Tick(m.log_time_ns, str(v["state"]), float(v["period_ms"]), float(v["feature_age_ms"]),
-                                  int(v["step"]), float(v.get("late_ms", 0.0))))
+                                  int(v["step"]), float(v.get("late_ms", 0.0)), int(v.get("feature_age_steps", -1))))
     except McapLogError as exc:
         report = recover(path, path.with_suffix(".recovered.mcap"))
         check = McapCheck(str(path), count, False, recovered=report.messages >= count, recovered_messages=report.messages,
@@ -635,7 +672,7 @@ def analyse_faults(cfg: SystemConfig, system: System, windows: list[dict[str, An
         summary = cfg.out_dir / f"robot0.{n}" / "summary.json"
         if summary.exists():
             data = json.loads(summary.read_text())
-            robot_summaries[n] = {"rejected": data["rejected"], "mailbox": data["mailbox"]}
+            robot_summaries[n] = {"rejected": data["rejected"], "mailbox": data["mailbox"], "frames": data.get("frames")}
     return {
         "scenarios": rows, "exit_codes": codes, "running_before_stop": alive,
         "killed": [name for name, _, how in system.retired if how == "killed"],
@@ -724,7 +761,10 @@ def run_soak(cfg: SoakConfig, *, progress: Callable[[float], None] = lambda f: N
         summary_path = scfg.out_dir / f"{robot}.0" / "summary.json"
         summary = json.loads(summary_path.read_text()) if summary_path.exists() else {}
         robots[robot] = {**loop_stats(ticks), "rejected": summary.get("rejected"), "mailbox": summary.get("mailbox"),
-                         "frames_sent": len(ticks)}
+                         "frames_sent": len(ticks), "frame_sender": summary.get("frames"),
+                         # features the cloud may still have been answering when the robot exited: frames
+                         # newer than the one its last tick's feature came from
+                         "features_in_flight_at_exit": max(0, ticks[-1].feature_age_steps) if ticks else 0}
     for path in sorted(scfg.out_dir.glob("recorder.*.mcap")):
         mcaps.append(dataclasses.asdict(check_mcap(path)))
     cloud = _read_json(scfg.out_dir / "cloud.0.json")
@@ -745,8 +785,8 @@ def run_soak(cfg: SoakConfig, *, progress: Callable[[float], None] = lambda f: N
             "features_received_by_edges": features_received,  # accepted + dropped as older/duplicate + rejected
             "netem": _netem_dropped(netem),  # up = frames, down = features
             "lost_per_hop": _hops(frames_sent, cloud, features_received, _netem_dropped(netem)),
-            "note": "each robot exits right after its last tick: the frame/feature of its last ticks can still be "
-                    "in flight (at most a few per robot), the only expected difference between hops",
+            "attribution": attribute_losses(frames_sent, cloud, features_received, _netem_dropped(netem),
+                                            list(robots.values())),
         },
         "mcap": mcaps, "exit_codes": codes, "running_before_stop": alive, "netem": netem, "cloud_stats": cloud,
     }
@@ -763,6 +803,10 @@ def _netem_dropped(netem: Any) -> Any:
             total["received"] += int(d.get("received", 0))
             total["released"] += int(d.get("released", 0))
             total["dropped"] += sum(int(v) for v in (d.get("dropped") or {}).values())
+            detail = out.setdefault(f"{direction}_detail", {})
+            for reason, v in (d.get("dropped") or {}).items():
+                detail[reason] = detail.get(reason, 0) + int(v)
+            detail["pending"] = detail.get("pending", 0) + int(d.get("pending", 0))
     return out or None
 
 
@@ -778,6 +822,60 @@ def _hops(frames_sent: int, cloud: Any, features_received: int, netem: Any) -> A
         "features_in_proxy": netem["down"]["received"] - netem["down"]["released"],
         "features_proxy_to_edges": netem["down"]["released"] - features_received,
     }
+
+
+HOPS: tuple[str, ...] = ("frames_edge_to_proxy", "frames_in_proxy", "frames_proxy_to_cloud",
+                         "features_cloud_to_proxy", "features_in_proxy", "features_proxy_to_edges")
+
+
+def attribute_losses(frames_sent: int, cloud: Any, features_received: int, netem: Any,
+                     robots: Sequence[dict[str, Any]]) -> Any:
+    """Each hop's lost samples split into counted causes; `unexplained` is what no counter covers.
+
+    Causes (each counted by a process, never inferred from the gap itself):
+    * `sender_superseded` — an edge's frame replaced in its sender slot before the sender thread
+      put it (`FrameSender.counts()["superseded"]`);
+    * `put_unmatched` — put while no subscriber matched the frame key (zenoh routes it nowhere);
+    * `sender_errors` — the put raised;
+    * `netem_<reason>` — dropped by the proxy's profile or queues (its stats JSON), `netem_pending`
+      still queued when it stopped;
+    * `exit_in_flight` — features for frames newer than the one the robot's last tick acted on:
+      the robot had exited before they could arrive (at most that many per robot).
+    Frames superseded or rejected in the cloud are not losses of a hop: they arrived and are
+    counted by the cloud (`frames_superseded`, `frames_rejected`).
+    A count can exceed its hop's loss (an unmatched put a router still delivered): the
+    attribution takes at most the loss, in the order listed.
+    """
+    hops = _hops(frames_sent, cloud, features_received, netem)
+    if hops is None:
+        return None
+    sender = {k: sum(int((r.get("frame_sender") or {}).get(k, 0)) for r in robots) for k in ("superseded", "unmatched", "errors")}
+    causes: dict[str, dict[str, int]] = {
+        "frames_edge_to_proxy": {"sender_superseded": sender["superseded"], "put_unmatched": sender["unmatched"],
+                                 "sender_errors": sender["errors"]},
+        "frames_in_proxy": _netem_causes(netem.get("up_detail")),
+        "frames_proxy_to_cloud": {},
+        "features_cloud_to_proxy": {},
+        "features_in_proxy": _netem_causes(netem.get("down_detail")),
+        "features_proxy_to_edges": {"exit_in_flight": sum(int(r.get("features_in_flight_at_exit", 0)) for r in robots)},
+    }
+    out: dict[str, Any] = {}
+    for hop in HOPS:
+        left = hops[hop]
+        explained: dict[str, int] = {}
+        for cause, count in causes[hop].items():
+            take = max(0, min(count, left))
+            if take:
+                explained[cause] = take
+            left -= take
+        out[hop] = {"lost": hops[hop], "explained": explained, "unexplained": left}
+    out["unexplained_total"] = sum(out[h]["unexplained"] for h in HOPS)
+    out["sender_counts"] = sender
+    return out
+
+
+def _netem_causes(detail: Any) -> dict[str, int]:
+    return {f"netem_{k}": int(v) for k, v in (detail or {}).items() if int(v)}
 
 
 def _read_json(path: Path) -> Any:

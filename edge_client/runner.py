@@ -2,8 +2,10 @@
 
 Every tick (DESIGN.md §1, paper §3.4):
 1. wait for the tick's deadline (`DeadlinePacer`);
-2. stamp and publish the current observation as a Frame (JPEG, CongestionControl.DROP:
-   a congested link drops frames rather than blocking the loop);
+2. stamp the current observation as a Frame (JPEG) and hand it to the frame sender: its own
+   thread puts it (CongestionControl.DROP, so a congested link drops frames rather than
+   blocking) while the loop goes on; a frame still waiting when the next one comes is
+   superseded and counted (`frame_counts()`), never silently lost;
 3. take the newest cloud output from the mailbox (newest by *source capture stamp*);
 4. decide the link state (`FallbackMonitor`: waiting / nominal / fallback on TTL);
 5. nominal: the actor computes the action from that output + the current observation;
@@ -19,6 +21,7 @@ from __future__ import annotations
 
 import logging
 import threading
+from collections import deque
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
@@ -42,7 +45,99 @@ from edge_client.stats import EpisodeSummary, TickRecord, summarise_episode
 logger = logging.getLogger(__name__)
 
 WIRE_ENCODING = "cloudedge.wire.v1"
+_MAX_SUPERSEDED_KEPT = 10_000
 GRIP_OPEN = -1.0
+
+
+class FrameSender:
+    """Puts payloads on `publisher` from its own thread through a one-slot, newest-wins mailbox.
+
+    `offer` never waits on zenoh: a DROP put can wait up to `SessionConfig.drop_wait_us` for a
+    full transmit queue, which must not land on the control loop. Counts: `offered`, `put`,
+    `superseded` (replaced in the slot before the thread took it), `unmatched` (put while no
+    subscriber matched the key: zenoh routes it nowhere), `errors` (put raised). `close()` sends
+    what is still in the slot first.
+    """
+
+    def __init__(self, publisher: Any, name: str = "frame-sender") -> None:
+        self._publisher = publisher
+        self._cond = threading.Condition()
+        self._slot: bytes | None = None
+        self._busy = False  # the thread is inside a put
+        self._closed = False
+        self._counts = {"offered": 0, "put": 0, "superseded": 0, "unmatched": 0, "errors": 0}
+        self._superseded_offers: deque[int] = deque(maxlen=_MAX_SUPERSEDED_KEPT)  # 0-based offer indices
+        self._matching = threading.Event()
+        self._listener = publisher.declare_matching_listener(self._on_matching)
+        if publisher.matching_status.matching:
+            self._matching.set()
+        self._thread = threading.Thread(target=self._run, name=name, daemon=True)
+        self._thread.start()
+
+    def _on_matching(self, status: Any) -> None:
+        (self._matching.set if status.matching else self._matching.clear)()
+
+    def wait_matching(self, timeout_s: float) -> bool:
+        """Wait until a subscriber matches the key (routes are set up asynchronously)."""
+        return self._matching.wait(max(0.0, timeout_s))
+
+    def offer(self, payload: bytes) -> None:
+        with self._cond:
+            if self._closed:
+                raise RuntimeError("offer on a closed FrameSender")
+            self._counts["offered"] += 1
+            if self._slot is not None:
+                self._counts["superseded"] += 1
+                self._superseded_offers.append(self._counts["offered"] - 2)
+            self._slot = payload
+            self._cond.notify_all()
+
+    def _run(self) -> None:
+        while True:
+            with self._cond:
+                while self._slot is None and not self._closed:
+                    self._cond.wait()
+                if self._slot is None:
+                    return
+                payload, self._slot = self._slot, None
+                self._busy = True
+            matched = self._matching.is_set()
+            try:
+                self._publisher.put(payload)
+                ok = True
+            except Exception as exc:  # zenoh.ZError: session closing
+                ok = False
+                logger.warning("frame put failed: %s", exc)
+            with self._cond:
+                self._busy = False
+                if not ok:
+                    self._counts["errors"] += 1
+                else:
+                    self._counts["put"] += 1
+                    if not matched:
+                        self._counts["unmatched"] += 1
+                self._cond.notify_all()
+
+    def flush(self, timeout_s: float) -> bool:
+        """Wait until the slot is empty and no put is in progress (between episodes, never in one)."""
+        with self._cond:
+            return self._cond.wait_for(lambda: self._slot is None and not self._busy, timeout_s)
+
+    def counts(self) -> dict[str, int]:
+        with self._cond:
+            return dict(self._counts)
+
+    def superseded_offers(self) -> list[int]:
+        """0-based indices of the last superseded offers (for the edge: frame seqs)."""
+        with self._cond:
+            return list(self._superseded_offers)
+
+    def close(self, timeout_s: float = 2.0) -> None:
+        with self._cond:
+            self._closed = True
+            self._cond.notify_all()
+        self._thread.join(timeout_s)
+        self._listener.undeclare()
 
 
 def episode_id_for(robot_id: str, task_id: str, seed: int) -> str:
@@ -77,6 +172,7 @@ class EdgeRunner:
         keys = config.keys
         robot = config.robot_id
         self._frame_pub = declare_stream_publisher(self.session, keys.frames("edge", robot))
+        self._frames = FrameSender(self._frame_pub, f"frame-sender-{robot}")
         self._telemetry_pub = self.session.declare_publisher(keys.telemetry(robot))
         self._token = self.session.liveliness().declare_token(keys.edge_alive(robot))
         self._log: Any = None
@@ -131,14 +227,19 @@ class EdgeRunner:
 
     # -- episodes ---------------------------------------------------------------------------
     def wait_for_cloud(self, timeout_s: float) -> bool:
-        """Block (before an episode, never inside one) until a cloud liveliness token exists."""
+        """Block (before an episode, never inside one) until a cloud liveliness token exists and
+        a subscriber matches the frame key (frames put before that reach nobody)."""
+        deadline = monotonic_ns() + int(timeout_s * 1e9)
         event = threading.Event()
         sub = self.session.liveliness().declare_subscriber(
             self.config.keys.cloud_alive(), lambda s: event.set(), history=True)
         try:
-            return event.wait(timeout_s)
+            seen = event.wait(timeout_s)
         finally:
             sub.undeclare()
+        if seen and not self._frames.wait_matching((deadline - monotonic_ns()) / 1e9):
+            logger.warning("cloud alive but no subscriber matches %s yet", self.config.keys.frames("edge", self.config.robot_id))
+        return seen
 
     def run_episode(self, seed: int, stop: threading.Event | None = None) -> EpisodeSummary:
         """Run one episode to success, its step limit, or until `stop` is set."""
@@ -169,7 +270,7 @@ class EdgeRunner:
             frame = Frame(robot_id=cfg.robot_id, episode_id=episode_id, seq=frame_seq, stamp_ns=capture_ns,
                           agent_jpeg=encode_jpeg(obs["agentview"]), wrist_jpeg=encode_jpeg(obs["wrist"]),
                           proprio=obs["proprio"], instruction=instruction, instruction_id=instruction_id)
-            self._frame_pub.put(encode(frame))
+            self._frames.offer(encode(frame))
 
             held = self._mailbox.latest()
             age_ns = None if held is None else capture_ns - held.source_stamp_ns
@@ -196,6 +297,8 @@ class EdgeRunner:
             if terminated or truncated:
                 success = bool(info["success"])
                 break
+        if not self._frames.flush(0.5):  # the episode's last frame goes out before the next episode's first
+            logger.warning("episode %s: the frame sender did not drain within 0.5 s", episode_id)
         with self._ctx_lock:
             self._episode_id, self._previous_episode_id = "", episode_id
         summary = summarise_episode(
@@ -229,6 +332,14 @@ class EdgeRunner:
     def rejected(self) -> dict[str, int]:
         return self._rejects.counts()
 
+    def frame_counts(self) -> dict[str, int]:
+        """The frame sender's counts (see `FrameSender`)."""
+        return self._frames.counts()
+
+    def superseded_frame_seqs(self) -> list[int]:
+        """Seqs of the (last 10 000) frames superseded in the sender slot."""
+        return self._frames.superseded_offers()
+
     def mailbox_counts(self) -> dict[str, int]:
         return {**asdict(self._mailbox.counts()), "late_after_episode": self._late_outputs}
 
@@ -237,6 +348,7 @@ class EdgeRunner:
             return
         self._subscriber.undeclare()
         self._subscriber = None
+        self._frames.close()
         self._token.undeclare()
         if self._log is not None:
             self._log.close()
