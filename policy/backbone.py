@@ -77,7 +77,10 @@ class TokenBackbone(nn.Module):
         b = img_tokens.shape[0]
         ctx = torch.cat([self.img_proj(self.img_norm(img_tokens)),
                          self.lang_proj(lang)[:, None], self.proprio_proj(proprio)[:, None]], dim=1)
-        x = torch.cat([ctx + self.ctx_pos, self.queries.expand(b, -1, -1)], dim=1)
+        queries = self.queries.expand(b, -1, -1)
+        if self.cfg.lang_to_queries:
+            queries = queries + ctx[:, -2:-1]  # the instruction token, on every action query
+        x = torch.cat([ctx + self.ctx_pos, queries], dim=1)
         for block in self.blocks:
             x = block(x)
         return self.ln_f(x[:, ctx.shape[1]:])

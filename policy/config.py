@@ -61,6 +61,13 @@ class ModelConfig:
     head_blocks: int = 2  # residual blocks in the head MLP
     lora_rank: int = 0  # >0: backbone Linear layers carry LoRA adapters of this rank (stage 2)
     lora_alpha: float = 16.0  # LoRA scale numerator (scale = alpha / rank)
+    # Language conditioning.  The frozen MiniLM embeddings of one suite's instructions are nearly
+    # parallel ("cube left of the bowl" vs "right of": cosine 0.995), and a model fed them raw
+    # picked objects regardless of the instruction.  lang_whitening: whiten the embeddings over the
+    # training instructions (rank-limited ZCA, stats stored with the model);
+    # lang_to_queries: also add the projected instruction to every action query.
+    lang_whitening: bool = True
+    lang_to_queries: bool = True
 
     def __post_init__(self) -> None:
         for name in ("chunk_len", "action_dim", "proprio_dim", "image_size_px", "d_model", "n_layers",

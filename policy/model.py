@@ -11,6 +11,28 @@ from policy.backbone import TokenBackbone
 from policy.config import ModelConfig
 from policy.heads import L1RegressionHead, VisionAugmentedHead
 from policy.lora import apply_lora
+from policy.minilm import EMBED_DIM as LANG_DIM
+
+STAT_BUFFERS: tuple[str, ...] = ("action_q01", "action_q99", "proprio_mean", "proprio_std", "lang_mean", "lang_whiten")
+
+
+def whitening(embeddings: np.ndarray, ridge: float = 0.01) -> tuple[np.ndarray, np.ndarray]:
+    """Rank-limited ZCA whitening of the rows of `embeddings` (n, dim): returns (mean, W) with
+    (x - mean) @ W ≈ unit variance along every direction the rows span and 0 outside it (a new
+    instruction is projected onto the training instructions' span, never amplified off it).
+    `ridge` (a fraction of the mean variance) keeps nearly-degenerate directions bounded."""
+    n, dim = embeddings.shape
+    mean = embeddings.mean(0)
+    if n < 2:
+        return mean, np.zeros((dim, dim))
+    _, s, vt = np.linalg.svd(embeddings - mean, full_matrices=False)
+    var = s ** 2 / n
+    keep = s > 1e-6 * s[0]
+    if not keep.any():
+        return mean, np.zeros((dim, dim))
+    v, var = vt[keep], var[keep]
+    scale = 1.0 / np.sqrt(var + ridge * var.mean())
+    return mean, (v.T * scale) @ v
 
 
 class PolicyModel(nn.Module):
@@ -28,9 +50,15 @@ class PolicyModel(nn.Module):
         self.register_buffer("action_q99", torch.ones(cfg.action_dim))
         self.register_buffer("proprio_mean", torch.zeros(cfg.proprio_dim))
         self.register_buffer("proprio_std", torch.ones(cfg.proprio_dim))
+        # Instruction-embedding whitening: lang_w = (lang - lang_mean) @ lang_whiten (identity: off).
+        self.register_buffer("lang_mean", torch.zeros(LANG_DIM))
+        self.register_buffer("lang_whiten", torch.eye(LANG_DIM))
 
-    def set_stats(self, actions: np.ndarray, proprio: np.ndarray) -> None:
-        """Normalisation statistics from training data: per-dim 1st/99th action percentiles, proprio mean/std."""
+    def set_stats(self, actions: np.ndarray, proprio: np.ndarray,
+                  instruction_embeddings: np.ndarray | None = None) -> None:
+        """Normalisation statistics from training data: per-dim 1st/99th action percentiles, proprio
+        mean/std, and (cfg.lang_whitening) the whitening of the distinct training instructions'
+        embeddings (one row per distinct instruction)."""
         q01, q99 = np.percentile(actions, [1, 99], axis=0)
         flat = (q99 - q01) < 1e-6  # constant dimensions are left as they are
         q01 = np.where(flat, -1.0, q01)
@@ -39,6 +67,10 @@ class PolicyModel(nn.Module):
         self.action_q99.copy_(torch.as_tensor(q99, dtype=torch.float32))
         self.proprio_mean.copy_(torch.as_tensor(proprio.mean(0), dtype=torch.float32))
         self.proprio_std.copy_(torch.as_tensor(np.maximum(proprio.std(0), 1e-4), dtype=torch.float32))
+        if self.cfg.lang_whitening and instruction_embeddings is not None:
+            mean, whiten = whitening(np.asarray(instruction_embeddings, np.float64))
+            self.lang_mean.copy_(torch.as_tensor(mean, dtype=torch.float32))
+            self.lang_whiten.copy_(torch.as_tensor(whiten, dtype=torch.float32))
 
     def normalize_actions(self, a: torch.Tensor) -> torch.Tensor:
         n = 2.0 * (a - self.action_q01) / (self.action_q99 - self.action_q01) - 1.0
@@ -51,8 +83,8 @@ class PolicyModel(nn.Module):
         return (p - self.proprio_mean) / self.proprio_std
 
     def encode(self, img_tokens: torch.Tensor, lang: torch.Tensor, proprio_norm: torch.Tensor) -> torch.Tensor:
-        """f_θ on cached/frozen inputs → h (B, L, D)."""
-        return self.backbone(img_tokens, lang, proprio_norm)
+        """f_θ on cached/frozen inputs → h (B, L, D).  `lang`: raw sentence embeddings (B, 384)."""
+        return self.backbone(img_tokens, (lang - self.lang_mean) @ self.lang_whiten, proprio_norm)
 
     def act(self, h: torch.Tensor, z: torch.Tensor | None = None,
             proprio_norm: torch.Tensor | None = None) -> torch.Tensor:

@@ -28,13 +28,14 @@ from policy.episodes import EpisodeIndex, holdout_episodes
 from policy.errors import CheckpointError, CheckpointMismatchError, ConfigError
 from policy.feature_cache import DemoArraysLike, FeatureCache, build_cache, fingerprint
 from policy.lora import apply_lora, freeze_all_but_lora
-from policy.model import PolicyModel
+from policy.model import STAT_BUFFERS, PolicyModel
 
 logger = logging.getLogger(__name__)
 
 # ModelConfig fields that define the backbone; stage 2 must match its stage-1 checkpoint on these.
 BACKBONE_FIELDS: tuple[str, ...] = ("chunk_len", "action_dim", "proprio_dim", "image_size_px", "image_trunk",
-                                    "backbone_cameras", "d_model", "n_layers", "n_heads", "mlp_ratio")
+                                    "backbone_cameras", "d_model", "n_layers", "n_heads", "mlp_ratio",
+                                    "lang_whitening", "lang_to_queries")
 STATE_TENSORS = "train_state.safetensors"
 STATE_JSON = "train_state.json"
 
@@ -164,7 +165,9 @@ def build_model(cfg: TrainConfig, data: TrainData, init_from: Path | None) -> Po
     model = PolicyModel(cfg.model)
     if cfg.stage == "single":
         d = data.demos
-        model.set_stats(np.asarray(d.actions[data.train_frames]), np.asarray(d.proprio[data.train_frames]))
+        train_episodes = np.unique(data.index.episode[data.train_frames])
+        model.set_stats(np.asarray(d.actions[data.train_frames]), np.asarray(d.proprio[data.train_frames]),
+                        np.unique(data.cache.lang[train_episodes], axis=0))
         return model
     if init_from is None:
         raise ConfigError("init_from: stage 'dualpath' needs the stage-1 checkpoint dir (--init)")
@@ -180,7 +183,7 @@ def build_model(cfg: TrainConfig, data: TrainData, init_from: Path | None) -> Po
     backbone.load_state_dict(base.backbone.state_dict(), strict=True)
     apply_lora(backbone, cfg.model.lora_rank, cfg.model.lora_alpha)
     model.backbone = backbone
-    for name in ("action_q01", "action_q99", "proprio_mean", "proprio_std"):
+    for name in STAT_BUFFERS:
         getattr(model, name).copy_(getattr(base, name))
     return model
 
