@@ -51,6 +51,10 @@ def read_config(directory: Path) -> dict[str, Any]:
     return config
 
 
+# stat buffers a checkpoint written before they existed lacks; their defaults are what it used
+LEGACY_IDENTITY_BUFFERS: frozenset[str] = frozenset({"lang_mean", "lang_whiten"})
+
+
 def load_checkpoint(directory: Path, expect: ModelConfig | None = None) -> tuple[PolicyModel, dict[str, Any]]:
     """Build the model a checkpoint describes and load its weights strictly.
 
@@ -76,11 +80,17 @@ def load_checkpoint(directory: Path, expect: ModelConfig | None = None) -> tuple
     loaded: dict[str, torch.Tensor] = {}
     with safe_open(str(path), framework="pt") as f:
         keys = set(f.keys())
-        for k in sorted(set(wanted) - keys):
+        if not cfg.lang_whitening:
+            # checkpoints from before the whitening buffers existed: those buffers are the identity
+            for k in sorted(LEGACY_IDENTITY_BUFFERS & (set(wanted) - keys)):
+                loaded[k] = wanted[k]
+        for k in sorted(set(wanted) - keys - set(loaded)):
             raise CheckpointMismatchError(k, f"tensor missing from {path.name} (config says {cfg})")
         for k in sorted(keys - set(wanted)):
             raise CheckpointMismatchError(k, f"unexpected tensor in {path.name} for this config")
         for k in wanted:
+            if k in loaded:
+                continue
             t = f.get_tensor(k)
             if tuple(t.shape) != tuple(wanted[k].shape):
                 raise CheckpointMismatchError(k, f"shape {tuple(t.shape)} in file, model expects "

@@ -205,8 +205,16 @@ def _from_dict(cls: type, data: dict[str, Any], prefix: str) -> Any:
     return cls(**kwargs)
 
 
+# ModelConfig fields added after checkpoints were first written, with the behaviour a stored
+# config that lacks them had (so an older checkpoint loads as what it was trained as).
+LEGACY_MODEL_FIELDS: dict[str, Any] = {"lang_whitening": False, "lang_to_queries": False}
+
+
 def model_config_from_dict(data: dict[str, Any]) -> ModelConfig:
-    """Parse a ModelConfig from JSON, naming any bad field."""
+    """Parse a stored ModelConfig from JSON, naming any bad field; fields it predates take
+    their legacy value (LEGACY_MODEL_FIELDS)."""
+    if isinstance(data, dict):
+        data = {**LEGACY_MODEL_FIELDS, **data}
     return _from_dict(ModelConfig, data, "model.")
 
 

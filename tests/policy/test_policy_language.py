@@ -68,3 +68,29 @@ def test_whitening_off_keeps_the_identity() -> None:
     model = PolicyModel(ModelConfig(head="single", lang_whitening=False))
     model.set_stats(np.zeros((10, 7)), np.zeros((10, 8)), _near_parallel())
     assert torch.equal(model.lang_whiten, torch.eye(384)) and not model.lang_mean.any()
+
+
+def test_a_checkpoint_from_before_language_whitening_loads_as_it_was_trained(tmp_path) -> None:
+    import json
+
+    from safetensors.torch import load_file, save_file
+
+    from policy.checkpoint import WEIGHTS_FILE, load_checkpoint, save_checkpoint
+    from policy.config import to_dict
+
+    cfg = ModelConfig(head="single", lang_whitening=False, lang_to_queries=False)
+    model = PolicyModel(cfg).eval()
+    save_checkpoint(tmp_path, model, {})
+    # rewrite it as the older format wrote it: no whitening buffers, no lang_* config fields
+    tensors = {k: v for k, v in load_file(str(tmp_path / WEIGHTS_FILE)).items() if not k.startswith("lang_")}
+    save_file(tensors, str(tmp_path / WEIGHTS_FILE))
+    config = json.loads((tmp_path / "config.json").read_text())
+    for name in ("lang_whitening", "lang_to_queries"):
+        del config["model"][name]
+    (tmp_path / "config.json").write_text(json.dumps(config))
+    loaded, _ = load_checkpoint(tmp_path)
+    assert not loaded.cfg.lang_whitening and not loaded.cfg.lang_to_queries
+    tokens, lang, proprio = torch.rand(2, 16, 320), torch.randn(2, 384), torch.randn(2, 8)
+    with torch.no_grad():
+        assert torch.equal(loaded.encode(tokens, lang, proprio), model.encode(tokens, lang, proprio))
+    assert to_dict(loaded.cfg) == to_dict(cfg)
