@@ -67,28 +67,39 @@ def test_mutual_tls_refuses_clients_without_a_trusted_certificate(pki: Path) -> 
 
 
 def test_an_edge_may_only_publish_its_own_frames_and_read_its_own_features(pki: Path, secured_router: str) -> None:
+    import zenoh
+
     frames: list[str] = []
-    features: list[str] = []
+    features: list[tuple[str, bytes]] = []
+    features_at_cloud: list[bytes] = []  # what reached the router from elsewhere on robot1's feature key
     with open_session(client(pki, secured_router, tls(pki, "cloud0"))) as cloud, \
             open_session(client(pki, secured_router, tls(pki, "robot1"))) as edge:
         cloud.declare_subscriber(KEYS.frames(Side.EDGE), lambda s: frames.append(str(s.key_expr)))
+        cloud.declare_subscriber(KEYS.features(Side.EDGE, "robot1"), lambda s: features_at_cloud.append(s.payload.to_bytes()),
+                                 allowed_origin=zenoh.Locality.REMOTE)
         # robot1 asks for robot2's features first, then for its own
-        edge.declare_subscriber(KEYS.features(Side.EDGE, "robot2"), lambda s: features.append(str(s.key_expr)))
-        edge.declare_subscriber(KEYS.features(Side.EDGE, "robot1"), lambda s: features.append(str(s.key_expr)))
+        for robot in ("robot2", "robot1"):
+            edge.declare_subscriber(KEYS.features(Side.EDGE, robot),
+                                    lambda s: features.append((str(s.key_expr), s.payload.to_bytes())))
         own_frames = edge.declare_publisher(KEYS.frames(Side.EDGE, "robot1"))
         assert wait_for_matching(own_frames, 5)
         edge.put(KEYS.frames(Side.EDGE, "robot2"), b"forged frame")
-        edge.put(KEYS.features(Side.EDGE, "robot1"), b"forged feature")  # an edge never writes features
+        # an edge never writes features: the router must refuse it (REMOTE: zenoh would otherwise
+        # also hand the sample to this session's own subscriber, which no router can stop)
+        edge.put(KEYS.features(Side.EDGE, "robot1"), b"forged feature", allowed_destination=zenoh.Locality.REMOTE)
         own_frames.put(b"own frame")
         assert wait_until(lambda: KEYS.frames(Side.EDGE, "robot1") in frames, 5)
         assert frames == [KEYS.frames(Side.EDGE, "robot1")]
+        # the forged feature went out before the own frame on the same link: it was refused
+        assert features_at_cloud == []
 
         feature_pub = cloud.declare_publisher(KEYS.features(Side.EDGE, "robot1"))
         assert wait_for_matching(feature_pub, 5)
         cloud.put(KEYS.features(Side.EDGE, "robot2"), b"robot2's feature")
         feature_pub.put(b"robot1's feature")
         assert wait_until(lambda: features != [], 5)
-        assert features == [KEYS.features(Side.EDGE, "robot1")]
+        # the router refused the forged feature, so robot1's own one is the first and only sample
+        assert features == [(KEYS.features(Side.EDGE, "robot1"), b"robot1's feature")]
 
 
 def test_an_edge_sees_cloud_liveliness_and_its_own_token_but_no_other_robot(pki: Path, secured_router: str) -> None:
