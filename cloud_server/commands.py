@@ -49,7 +49,7 @@ def _cloud(args: argparse.Namespace) -> int:
     from common.errors import CommonError
     from common.keys import KeySpace, Side
     from common.session import session_config_from_args
-    from common.shutdown import stop_event_on_signals
+    from common.shutdown import stop_event_on_signals, wait_for_stop
 
     try:
         config = CloudConfig(
@@ -84,7 +84,7 @@ def _cloud(args: argparse.Namespace) -> int:
         logger.error("cannot load --checkpoint %s: %s", config.checkpoint_dir, exc)
         return 2
     with CloudServer(config, planner) as server:
-        stop.wait()
+        wait_for_stop(stop)
         stats = server.close()
     if args.stats_json:
         with open(args.stats_json, "w") as f:

@@ -155,7 +155,7 @@ def _cloud_main(args: argparse.Namespace) -> int:
     from cloud_server.server import CloudServer
     from common.keys import KeySpace, Side
     from common.session import SessionConfig
-    from common.shutdown import stop_event_on_signals
+    from common.shutdown import stop_event_on_signals, wait_for_stop
 
     stop = stop_event_on_signals()
     if args.rt_priority:
@@ -167,7 +167,7 @@ def _cloud_main(args: argparse.Namespace) -> int:
                          keys=KeySpace(args.root), session=SessionConfig(mode="client", connect=(args.connect,)),
                          batch=BatchConfig(max_batch=8, max_wait_ms=2.0))
     with CloudServer(config, FeaturePlanner(SyntheticBackbone(shape))) as server:  # type: ignore[arg-type]
-        stop.wait()
+        wait_for_stop(stop)
         stats = server.close()
     if args.stats_json:
         Path(args.stats_json).write_text(json.dumps(dataclasses.asdict(stats), indent=2))

@@ -12,7 +12,7 @@ import time
 from dataclasses import asdict
 from typing import TYPE_CHECKING, Any
 
-from common.shutdown import stop_event_on_signals
+from common.shutdown import stop_event_on_signals, wait_for_stop
 
 if TYPE_CHECKING:  # annotations only: this module stays cheap to import
     from common.security import AccessPolicy
@@ -297,11 +297,8 @@ def _router(args: argparse.Namespace) -> int:
         if args.access_policy:
             security += f", access policy {args.access_policy}"
         print(f"zenoh router listening on {', '.join(config.listen)} ({security})", file=sys.stderr, flush=True)
-        # A timed wait: with an untimed stop.wait() a TLS router here ignored SIGINT in 1 of 10
-        # starts (killed after 5 s), with this loop in 0 of 20 — presumably the signal lands on a
-        # zenoh thread, which does not wake the main thread's wait (only it runs the handler).
-        while not stop.wait(0.5):
-            pass
+        # timed: an untimed stop.wait() here ignored SIGINT in 1 of 10 TLS starts, this in 0 of 20
+        wait_for_stop(stop)
     return 0
 
 

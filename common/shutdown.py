@@ -24,3 +24,14 @@ def stop_event_on_signals() -> threading.Event:
     signal.signal(signal.SIGINT, handler)
     signal.signal(signal.SIGTERM, handler)
     return stop
+
+
+def wait_for_stop(stop: threading.Event, poll_s: float = 0.5) -> None:
+    """Block the main thread until `stop` is set, waking every `poll_s`.
+
+    An untimed `stop.wait()` can sleep through SIGINT: with zenoh's threads running, the kernel may
+    deliver the signal to one of them, the main thread's wait is never interrupted, and the Python
+    handler (which only runs on the main thread) waits with it — seen with a TLS router in 1 of 10
+    starts. A timed wait returns to the interpreter, which runs the pending handler."""
+    while not stop.wait(poll_s):
+        pass

@@ -195,12 +195,12 @@ def _serve(args: argparse.Namespace, profile: Any, keys: Any, session_config: An
                 )
                 deadline = None if args.duration_s is None else time.monotonic() + args.duration_s
                 while not stop.is_set():
-                    timeout = args.stats_period_s or None
+                    timeout = args.stats_period_s or 0.5  # timed: see common.shutdown.wait_for_stop
                     if deadline is not None:
                         remaining = deadline - time.monotonic()
                         if remaining <= 0:
                             break
-                        timeout = remaining if timeout is None else min(timeout, remaining)
+                        timeout = min(timeout, remaining)
                     if stop.wait(timeout):
                         break
                     if args.stats_period_s and (deadline is None or time.monotonic() < deadline):
