@@ -77,7 +77,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     ca.set_defaults(handler=_cache)
 
 
-DEFAULT_MAX_EPISODES_PER_TASK = 10
+DEFAULT_MAX_EPISODES_PER_TASK = 0  # all: the shipped checkpoints used every demo (40 per task)
 
 
 def _add_demo_args(p: argparse.ArgumentParser) -> None:

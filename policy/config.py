@@ -141,24 +141,24 @@ _SINGLE = ModelConfig(head="single")
 _CLOUDEDGE = ModelConfig(head="vision", edge_encoder="lite0", lora_rank=8)
 
 PRESETS: dict[str, TrainConfig] = {
-    "single_path": TrainConfig(name="single_path", stage="single", model=_SINGLE, steps=1500),
+    "single_path": TrainConfig(name="single_path", stage="single", model=_SINGLE, steps=3000),
     "cloudedge": TrainConfig(name="cloudedge", stage="dualpath", model=_CLOUDEDGE,
-                             init_from="checkpoints/single_path", steps=1000),
+                             init_from="checkpoints/single_path", steps=2000),
     "ablate_no_vision": TrainConfig(name="ablate_no_vision", stage="dualpath",
                                     model=dataclasses.replace(_CLOUDEDGE, edge_encoder="none"),
-                                    init_from="checkpoints/single_path", steps=1000),
+                                    init_from="checkpoints/single_path", steps=2000),
     "ablate_large_encoder": TrainConfig(name="ablate_large_encoder", stage="dualpath",
                                         model=dataclasses.replace(_CLOUDEDGE, edge_encoder="lite2"),
-                                        init_from="checkpoints/single_path", steps=1000),
+                                        init_from="checkpoints/single_path", steps=2000),
     "ablate_fresh_only": TrainConfig(name="ablate_fresh_only", stage="dualpath", model=_CLOUDEDGE,
-                                     init_from="checkpoints/single_path", steps=1000, loss_paths="fresh"),
+                                     init_from="checkpoints/single_path", steps=2000, loss_paths="fresh"),
     "ablate_stale_only": TrainConfig(name="ablate_stale_only", stage="dualpath", model=_CLOUDEDGE,
-                                     init_from="checkpoints/single_path", steps=1000, loss_paths="stale"),
+                                     init_from="checkpoints/single_path", steps=2000, loss_paths="stale"),
     "cloudedge_edge_proprio": TrainConfig(name="cloudedge_edge_proprio", stage="dualpath",
                                           model=dataclasses.replace(_CLOUDEDGE, edge_proprio=True),
-                                          init_from="checkpoints/single_path", steps=1000),
+                                          init_from="checkpoints/single_path", steps=2000),
     "ablate_both": TrainConfig(name="ablate_both", stage="dualpath", model=_CLOUDEDGE,
-                               init_from="checkpoints/single_path", steps=1000),
+                               init_from="checkpoints/single_path", steps=2000),
 }
 
 
