@@ -174,6 +174,9 @@ class EdgeRunner:
         self._frame_pub = declare_stream_publisher(self.session, keys.frames("edge", robot))
         self._frames = FrameSender(self._frame_pub, f"frame-sender-{robot}")
         self._telemetry_pub = self.session.declare_publisher(keys.telemetry(robot))
+        # telemetry too leaves the loop through a sender: with the router gone a put waited out the
+        # 50 ms drop wait on the loop thread (a 64 ms late tick in the router-restart fault)
+        self._telemetry = FrameSender(self._telemetry_pub, f"telemetry-sender-{robot}")
         self._token = self.session.liveliness().declare_token(keys.edge_alive(robot))
         self._log: Any = None
         if config.log_dir:
@@ -322,8 +325,8 @@ class EdgeRunner:
             "rejected": self._rejects.total,
         }
         stamp = self._clock.now_ns()
-        self._telemetry_pub.put(encode(Telemetry(robot_id=self.config.robot_id, seq=seq, stamp_ns=stamp,
-                                                 source="edge", values=values)))
+        self._telemetry.offer(encode(Telemetry(robot_id=self.config.robot_id, seq=seq, stamp_ns=stamp,
+                                               source="edge", values=values)))
         if self._log is not None:
             self._log.write_json(f"edge/{self.config.robot_id}/tick", {**values, "action": record.action},
                                  log_time_ns=stamp, publish_time_ns=stamp, sequence=seq % 2**32)
@@ -349,6 +352,7 @@ class EdgeRunner:
         self._subscriber.undeclare()
         self._subscriber = None
         self._frames.close()
+        self._telemetry.close()
         self._token.undeclare()
         if self._log is not None:
             self._log.close()
