@@ -9,6 +9,8 @@ import logging
 import sys
 from pathlib import Path
 
+from policy.config import CAMERAS
+
 logger = logging.getLogger(__name__)
 
 PRESET_NAMES = ("single_path", "cloudedge", "ablate_no_vision", "ablate_large_encoder",
@@ -37,6 +39,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--batch-size", type=int, default=None, help="override the config's batch size")
     p.add_argument("--holdout-every", type=int, default=None,
                    help="override the held-out split: per task every N-th episode by seed (default 10)")
+    p.add_argument("--backbone-cameras", default=None, metavar="CAMS",
+                   help="override the cameras the cloud backbone sees, comma-separated from "
+                        f"{','.join(CAMERAS)} (stage 2 must match its stage-1 checkpoint)")
+    p.add_argument("--edge-cameras", default=None, metavar="CAMS",
+                   help=f"override the cameras the edge encoder v_psi sees each step, comma-separated from "
+                        f"{','.join(CAMERAS)} (each costs one encoder pass per edge step)")
     p.add_argument("--threads", type=int, default=1,
                    help="torch CPU threads (default 1: on this shared 2-core box 1 thread ran 2.5-3.5x "
                         "faster per step than 2 under load)")
@@ -124,12 +132,22 @@ def _train(args: argparse.Namespace) -> int:
     if args.resume and len(names) > 1:
         print("--resume: resume one config at a time", file=sys.stderr)
         return 2
+    model_overrides = {k: tuple(c.strip() for c in v.split(",") if c.strip())
+                       for k, v in (("backbone_cameras", args.backbone_cameras),
+                                    ("edge_cameras", args.edge_cameras)) if v is not None}
     cfgs = []
-    for i, name in enumerate(names):
-        o = dict(overrides)
-        if steps:
-            o["steps"] = steps[i] if len(steps) > 1 else steps[0]
-        cfgs.append(dataclasses.replace(preset(name), **o))
+    try:
+        for i, name in enumerate(names):
+            o = dict(overrides)
+            if steps:
+                o["steps"] = steps[i] if len(steps) > 1 else steps[0]
+            base = preset(name)
+            if model_overrides:
+                o["model"] = dataclasses.replace(base.model, **model_overrides)
+            cfgs.append(dataclasses.replace(base, **o))
+    except PolicyError as exc:
+        print(f"cloudedge train: {exc}", file=sys.stderr)
+        return 2
     if len({c.holdout_every for c in cfgs}) != 1:
         print("--config: the configs use different holdout_every", file=sys.stderr)
         return 2

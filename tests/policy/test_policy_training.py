@@ -144,3 +144,25 @@ def test_offline_eval_reports_per_delay_metrics(data, stage1, tmp_path) -> None:
         assert zero["d_a"] == 0.0 and abs(zero["d_h"]) < 1e-5 and zero["kappa"] is None
         assert far["d_h"] > 0 and far["e_demo"] > 0
         assert m["ratio_stale_max_over_fresh"] == pytest.approx(far["e_demo"] / zero["e_demo"])
+
+
+@pytest.mark.parametrize("flag", ["--backbone-cameras", "--edge-cameras"])
+def test_train_camera_override_is_validated_before_loading_demos(flag, tmp_path, capsys) -> None:
+    from cloudedge.cli import build_parser
+
+    args = build_parser().parse_args(["train", "--config", "single_path", flag, "agentview,thermal",
+                                      "--demos", str(tmp_path / "absent")])
+    assert args.handler(args) == 2
+    err = capsys.readouterr().err
+    field = flag[2:].replace("-", "_")
+    assert f"{field}='thermal' is invalid" in err and "'wrist'" in err
+
+
+def test_train_camera_override_reaches_the_model_config(synthetic_demos, policy_cache_root, tmp_path) -> None:
+    """What --backbone-cameras does: the stage-1 model sees both cameras' tokens, and training runs."""
+    cfg = dataclasses.replace(preset("single_path"), steps=1, **STEPS)
+    cfg = dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, backbone_cameras=("agentview", "wrist")))
+    wdata = prepare_data(synthetic_demos, [cfg.model], holdout_every=3, cache_root=policy_cache_root, progress=False)
+    Trainer(cfg, wdata, tmp_path / "w").run(progress=False)
+    model, _ = load_checkpoint(tmp_path / "w")
+    assert model.cfg.backbone_cameras == ("agentview", "wrist")
