@@ -283,9 +283,12 @@ class System:
         client = ["--mode", "client", "--connect", ep]
         n = self._incarnation.get(role, 0)
         if role == "router":
-            # under --rt-priority the router runs at the robots' priority (it stands for a dedicated
-            # zenohd host): a starved router stalls every stream at once
-            chrt = ["chrt", "-f", str(cfg.rt_priority)] if cfg.rt_priority else []
+            # under --rt-priority the router runs one SCHED_FIFO level below the robots (it stands
+            # for a dedicated zenohd host; a starved router stalls every stream at once).  Not *at*
+            # their level: FIFO threads of equal priority never preempt each other, and a restarted
+            # router's start-up work on both cores of this box held a robot's loop 32-57 ms late
+            # (2 of 2 runs; 0 of 3 one level below, runs/s4/faults_rr_*.json)
+            chrt = ["chrt", "-f", str(max(1, cfg.rt_priority - 1))] if cfg.rt_priority else []
             return chrt + cloudedge_argv("router", "--listen", ep)
         if role == "netem":
             return cloudedge_argv("netem", "--profile", HEALTHY_PROFILE, "--root", cfg.root, "--stats-period-s", "0",

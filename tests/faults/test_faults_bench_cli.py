@@ -36,3 +36,15 @@ def test_bad_bench_arguments_fail_fast_naming_the_field(capsys: pytest.CaptureFi
     with pytest.raises(SystemExit):
         parser().parse_args(["bench", "soak", "--robots", "0"])
     assert "--robots must be > 0" in capsys.readouterr().err
+
+
+def test_router_runs_one_fifo_level_below_the_robots(tmp_path) -> None:
+    """Equal SCHED_FIFO priorities never preempt each other: a restarted router at the robots'
+    level held a robot's loop 32-57 ms late on 2 cores (docs/reliability.md)."""
+    from cloudedge.reliability import System, SystemConfig
+
+    system = System(SystemConfig(out_dir=tmp_path, robots=1, rt_priority=10))
+    assert system._argv("router")[:3] == ["chrt", "-f", "9"]
+    robot = system._argv("robot0")
+    assert robot[robot.index("--rt-priority") + 1] == "10"
+    assert System(SystemConfig(out_dir=tmp_path, rt_priority=0))._argv("router")[0] != "chrt"
