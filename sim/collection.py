@@ -22,6 +22,40 @@ from sim.expert import ScriptedExpert, run_expert_episode
 logger = logging.getLogger(__name__)
 
 
+@dataclass(frozen=True)
+class ActionNoise:
+    """DART-style perturbation of the executed expert action (Laskey et al. 2017): AR(1)
+    Gaussian noise on the translation dims, so the arm drifts off the expert's path and the
+    recorded clean labels show the correction.  Rotation and gripper are left alone."""
+
+    sigma: float = 0.0  # stationary std of the noise, in normalised action units (|a| = 1: 15 mm/step)
+    rho: float = 0.5  # AR(1) correlation between consecutive steps (0: white)
+    dims: tuple[int, ...] = (0, 1, 2)  # action dims perturbed (dx, dy, dz)
+
+    def __post_init__(self) -> None:
+        if not 0.0 <= self.sigma <= 1.0:
+            raise ValueError(f"action noise sigma={self.sigma} must lie in [0, 1]")
+        if not 0.0 <= self.rho < 1.0:
+            raise ValueError(f"action noise rho={self.rho} must lie in [0, 1)")
+
+    def process(self, seed: int) -> "_NoiseProcess":
+        return _NoiseProcess(self, np.random.default_rng([seed, 0xDA27]))
+
+
+class _NoiseProcess:
+    def __init__(self, cfg: ActionNoise, rng: np.random.Generator) -> None:
+        self._cfg, self._rng = cfg, rng
+        self._state = np.zeros(len(cfg.dims))
+
+    def sample(self) -> np.ndarray:
+        c = self._cfg
+        eps = self._rng.standard_normal(len(c.dims)) * c.sigma
+        self._state = c.rho * self._state + np.sqrt(1.0 - c.rho ** 2) * eps
+        out = np.zeros(7)
+        out[list(c.dims)] = self._state
+        return out
+
+
 class EpisodeRunner:
     """One environment per task, built on first use (lives in one worker process)."""
 
@@ -39,11 +73,15 @@ class EpisodeRunner:
             env.close()
         self._envs.clear()
 
-    def record_episode(self, task_id: str, seed: int, jpeg_quality: int) -> EpisodeRecord:
-        """Run the expert with rendering, keeping JPEG frames, proprio and actions per step."""
+    def record_episode(self, task_id: str, seed: int, jpeg_quality: int,
+                       noise: ActionNoise | None = None) -> EpisodeRecord:
+        """Run the expert with rendering, keeping JPEG frames, proprio and actions per step.
+        With `noise`, the executed action is the expert's plus noise (DART) while the recorded
+        label stays the expert's clean action, so the demos show how to recover from errors."""
         env = self.env(task_id)
         obs, info = env.reset(seed)
         expert = ScriptedExpert(env)
+        perturb = noise.process(seed) if noise is not None and noise.sigma > 0 else None
         agentview, wrist, proprio, actions = [], [], [], []
         while True:
             action = np.clip(expert.act(), -1.0, 1.0)
@@ -51,14 +89,15 @@ class EpisodeRunner:
             wrist.append(encode_jpeg(obs["wrist"], jpeg_quality))
             proprio.append(obs["proprio"])
             actions.append(action.astype(np.float32))
-            obs, _, terminated, truncated, info = env.step(action)
+            executed = action if perturb is None else np.clip(action + perturb.sample(), -1.0, 1.0)
+            obs, _, terminated, truncated, info = env.step(executed)
             if terminated or truncated:
                 break
         return EpisodeRecord(
             task_id=task_id, instruction=env.instruction, seed=seed, control_hz=env.config.control_hz,
             agentview_jpeg=agentview, wrist_jpeg=wrist, proprio=np.stack(proprio).astype(np.float32),
             actions=np.stack(actions), success=bool(info["success"]), jpeg_quality=jpeg_quality,
-            image_size_px=env.config.image_size_px,
+            image_size_px=env.config.image_size_px, action_noise=0.0 if noise is None else noise.sigma,
         )
 
 
@@ -72,11 +111,11 @@ def _init_worker(render: bool, log_level: int) -> None:
     _runner = EpisodeRunner(render)
 
 
-def _demo_job(job: tuple[str, int, str, int]) -> dict[str, Any]:
-    task_id, seed, out_dir, jpeg_quality = job
+def _demo_job(job: tuple[str, int, str, int, ActionNoise | None]) -> dict[str, Any]:
+    task_id, seed, out_dir, jpeg_quality, noise = job
     assert _runner is not None
     start = time.monotonic()
-    record = _runner.record_episode(task_id, seed, jpeg_quality)
+    record = _runner.record_episode(task_id, seed, jpeg_quality, noise)
     path = ""
     if record.success:
         path = str(write_episode(episode_path(out_dir, task_id, seed), record))
@@ -140,8 +179,10 @@ def existing_seeds(out_dir: str | os.PathLike[str], task_id: str) -> set[int]:
 
 def collect_demos(task_ids: Sequence[str], episodes_per_task: int, out_dir: str | os.PathLike[str], *,
                   workers: int = 2, seed_start: int = 0, jpeg_quality: int = DEFAULT_JPEG_QUALITY,
-                  max_attempts_per_task: int | None = None, progress: bool = True) -> dict[str, Any]:
+                  max_attempts_per_task: int | None = None, progress: bool = True,
+                  noise: ActionNoise | None = None) -> dict[str, Any]:
     """Write `episodes_per_task` successful expert episodes per task under out_dir.
+    `noise`: perturb the executed actions (DART); the recorded actions stay the expert's.
 
     Episodes already on disk count (so a larger run extends a smaller one).  Seeds run from
     `seed_start` upward, skipping seeds on disk; a failed expert episode is not written and
@@ -177,7 +218,7 @@ def collect_demos(task_ids: Sequence[str], episodes_per_task: int, out_dir: str 
             per_task_jobs = []
             for task_id, s in summaries.items():
                 count = min(episodes_per_task - s.kept, limit - s.attempted)
-                per_task_jobs.append([(task_id, draw(task_id), str(out_dir), jpeg_quality)
+                per_task_jobs.append([(task_id, draw(task_id), str(out_dir), jpeg_quality, noise)
                                       for _ in range(max(0, count))])
             # Interleave tasks round-robin so both workers share every task's load.
             jobs = [j for group in itertools.zip_longest(*per_task_jobs) for j in group if j is not None]
@@ -198,6 +239,7 @@ def collect_demos(task_ids: Sequence[str], episodes_per_task: int, out_dir: str 
     return {
         "out_dir": str(out_dir),
         "episodes_per_task": episodes_per_task,
+        "action_noise": None if noise is None else {"sigma": noise.sigma, "rho": noise.rho, "dims": list(noise.dims)},
         "workers": workers,
         "wall_s": wall_s,
         "episodes_run": attempted,

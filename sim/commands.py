@@ -62,15 +62,35 @@ def _add_selection(p: argparse.ArgumentParser) -> None:
     p.add_argument("--json", action="store_true", help="print the summary as JSON on stdout")
 
 
+def _unit_float(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number (valid: 0..1)") from None
+    if not 0.0 <= value <= 1.0:
+        raise argparse.ArgumentTypeError(f"{value} is outside the valid range 0..1")
+    return value
+
+
+def _rho(text: str) -> float:
+    value = _unit_float(text)
+    if value >= 1.0:
+        raise argparse.ArgumentTypeError(f"{value} must be < 1 (valid: 0..<1)")
+    return value
+
+
 def _run_demos(args: argparse.Namespace) -> int:
     from sim.collection import collect_demos
     from sim.errors import SimError
 
     try:
         task_ids = _selected_tasks(args)
+        from sim.collection import ActionNoise
+
+        noise = ActionNoise(sigma=args.action_noise, rho=args.noise_rho) if args.action_noise > 0 else None
         report = collect_demos(task_ids, args.episodes, args.out, workers=args.workers,
                                seed_start=args.seed_start, jpeg_quality=args.jpeg_quality,
-                               progress=not args.no_progress)
+                               progress=not args.no_progress, noise=noise)
     except SimError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
@@ -131,6 +151,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--out", required=True, help="output directory")
     p.add_argument("--jpeg-quality", type=int, default=90, choices=range(1, 101), metavar="1..100",
                    help="JPEG quality (default 90)")
+    p.add_argument("--action-noise", type=_unit_float, default=0.0, metavar="SIGMA",
+                   help="DART: add AR(1) Gaussian noise of this std (normalised units, 0..1; 1 = 15 mm "
+                        "per step) to the executed translation; the recorded actions stay the expert's "
+                        "clean labels (default 0 = clean demos)")
+    p.add_argument("--noise-rho", type=_rho, default=0.5, metavar="RHO",
+                   help="step-to-step correlation of that noise, 0..<1 (default 0.5)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(handler=_run_demos)
 

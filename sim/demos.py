@@ -15,7 +15,8 @@ sequence = t):
 | `action`     | ndarray | float32 (7,): the normalised action executed after observation t |
 
 and one metadata record `episode` with string values: format_version, task_id, suite,
-instruction, seed, steps, success, control_hz, jpeg_quality, image_size_px.
+instruction, seed, steps, success, control_hz, jpeg_quality, image_size_px, action_noise
+(std of the DART noise on the executed actions, "0.0" for clean demos; absent in older files).
 Only successful expert episodes are written.
 """
 
@@ -56,6 +57,7 @@ class EpisodeRecord:
     success: bool
     jpeg_quality: int
     image_size_px: int
+    action_noise: float = 0.0  # std of the DART noise on the executed actions (labels are clean)
 
     def __post_init__(self) -> None:
         steps = len(self.actions)
@@ -90,6 +92,7 @@ def write_episode(path: str | os.PathLike[str], episode: EpisodeRecord) -> Path:
             "control_hz": repr(float(episode.control_hz)),
             "jpeg_quality": str(episode.jpeg_quality),
             "image_size_px": str(episode.image_size_px),
+            "action_noise": repr(float(episode.action_noise)),
         }
     }
     with McapLogWriter(tmp, metadata=metadata, flush_interval_s=5.0) as writer:

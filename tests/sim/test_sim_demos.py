@@ -75,3 +75,48 @@ def test_suite_choices_match_tasks() -> None:
     from sim.tasks import SUITES
 
     assert SUITE_CHOICES == SUITES
+
+
+def test_action_noise_process_is_seeded_ar1_on_translation_only() -> None:
+    from sim.collection import ActionNoise
+
+    noise = ActionNoise(sigma=0.5, rho=0.5)
+    p, q, other = noise.process(7), noise.process(7), noise.process(8)
+    xs = np.array([p.sample() for _ in range(4000)])
+    assert np.array_equal(xs[:5], [q.sample() for _ in range(5)])  # one stream per seed
+    assert not np.array_equal(xs[0], other.sample())
+    assert np.all(xs[:, 3:] == 0.0)  # rotation and gripper untouched
+    assert np.allclose(xs[100:, :3].std(axis=0), 0.5, atol=0.05)
+    lag1 = np.corrcoef(xs[100:-1, 0], xs[101:, 0])[0, 1]
+    assert abs(lag1 - 0.5) < 0.07
+    for bad in (dict(sigma=1.5), dict(sigma=-0.1), dict(rho=1.0)):
+        try:
+            ActionNoise(**bad)
+        except ValueError as exc:
+            assert list(bad)[0] in str(exc)
+        else:
+            raise AssertionError(f"ActionNoise({bad}) accepted")
+
+
+def test_dart_demo_executes_noisy_actions_but_records_clean_labels(tmp_path: Path) -> None:
+    """With action noise the arm leaves the clean path (proprio differs from the clean run of the
+    same seed), the stored labels are not what was executed (replaying them does not reproduce
+    the proprio), the metadata says so, and the expert still succeeds."""
+    from sim.collection import ActionNoise
+
+    task = "goal/put_red_cube_in_bowl"
+    collect_demos([task], 1, tmp_path / "clean", workers=1, seed_start=5, progress=False)
+    report = collect_demos([task], 1, tmp_path / "dart", workers=1, seed_start=5, progress=False,
+                           noise=ActionNoise(sigma=0.5))
+    assert report["episodes_written"] == 1 and report["action_noise"]["sigma"] == 0.5
+    (f_clean,), (f_dart,) = sorted((tmp_path / "clean").rglob("*.mcap")), sorted((tmp_path / "dart").rglob("*.mcap"))
+    assert read_episode_metadata(f_dart)["action_noise"] == "0.5"
+    assert read_episode_metadata(f_clean)["action_noise"] == "0.0"
+    clean, dart = load_demos(tmp_path / "clean"), load_demos(tmp_path / "dart")
+    n = min(len(clean), len(dart))
+    assert np.abs(clean.proprio[:n, :3] - dart.proprio[:n, :3]).max() > 0.005  # > 5 mm off the clean path
+    with FrankaEnv(task, EnvConfig(render=False)) as env:
+        obs, _ = env.reset(5)
+        for t in range(10):
+            obs, *_ = env.step(dart.actions[t])
+        assert not np.allclose(obs["proprio"], dart.proprio[10], atol=1e-4)
