@@ -158,7 +158,9 @@ def _train(args: argparse.Namespace) -> int:
     try:
         demos = load_demo_arrays(args)
         data = prepare_data(demos, [c.model for c in cfgs], cfgs[0].holdout_every,
-                            Path(args.cache_dir) if args.cache_dir else None, progress=not args.no_progress)
+                            Path(args.cache_dir) if args.cache_dir else None, progress=not args.no_progress,
+                            release_images=True)
+        del demos  # data holds the labels only: the decoded images (most of the memory) are freed
         for cfg in cfgs:
             init = None
             if cfg.stage == "dualpath":

@@ -90,8 +90,13 @@ class TrainData:
 
 
 def prepare_data(demos: DemoArraysLike, model_cfgs: list[ModelConfig], holdout_every: int,
-                 cache_root: Path | None = None, progress: bool = True) -> TrainData:
-    """Index the demos, split episodes, build/load the cache for every model config listed."""
+                 cache_root: Path | None = None, progress: bool = True,
+                 release_images: bool = False) -> TrainData:
+    """Index the demos, split episodes, build/load the cache for every model config listed.
+    `release_images`: the returned TrainData holds a copy of `demos` whose agentview / wrist are
+    empty — training reads only the cache, and the decoded images are most of the memory (720
+    demos ≈ 7.5 GB); a caller that then drops its own reference frees them, so two trainings fit
+    side by side."""
     index = EpisodeIndex.from_arrays(demos.episode, demos.step)
     token_variants = sorted({m.image_trunk for m in model_cfgs})
     pooled_variants = sorted({m.edge_encoder for m in model_cfgs if m.uses_edge_vision})
@@ -104,7 +109,11 @@ def prepare_data(demos: DemoArraysLike, model_cfgs: list[ModelConfig], holdout_e
     train_frames = np.flatnonzero(~held[index.episode])
     if len(train_frames) == 0:
         raise ConfigError(f"holdout_every={holdout_every} leaves no training frames")
-    return TrainData(demos, index, cache, held, train_frames, fingerprint(demos))
+    fp = fingerprint(demos)
+    if release_images:
+        demos = dataclasses.replace(demos, **{name: np.empty((0, *getattr(demos, name).shape[1:]), np.uint8)  # type: ignore[type-var]
+                                              for name in ("agentview", "wrist")})
+    return TrainData(demos, index, cache, held, train_frames, fp)
 
 
 @dataclass

@@ -16,7 +16,7 @@ from policy.checkpoint import load_checkpoint
 from policy.config import ModelConfig, preset
 from policy.errors import CheckpointMismatchError, ConfigError
 from policy.inference import CloudBackbone, load_cloud_backbone, load_edge_policy
-from policy.training import Trainer, prepare_data
+from policy.training import Trainer, make_batch, prepare_data
 
 STEPS = dict(log_every=1, ckpt_every=1000, lr_warmup_steps=1, lambda_warmup_steps=2, holdout_every=3,
              batch_size=8)
@@ -166,3 +166,17 @@ def test_train_camera_override_reaches_the_model_config(synthetic_demos, policy_
     Trainer(cfg, wdata, tmp_path / "w").run(progress=False)
     model, _ = load_checkpoint(tmp_path / "w")
     assert model.cfg.backbone_cameras == ("agentview", "wrist")
+
+
+def test_release_images_keeps_labels_and_cache_only(synthetic_demos, policy_cache_root) -> None:
+    cfgs = [preset("single_path").model]
+    full = prepare_data(synthetic_demos, cfgs, holdout_every=3, cache_root=policy_cache_root, progress=False)
+    light = prepare_data(synthetic_demos, cfgs, holdout_every=3, cache_root=policy_cache_root, progress=False,
+                         release_images=True)
+    assert light.demos.agentview.shape == (0, 128, 128, 3) and light.demos.wrist.shape[0] == 0
+    assert synthetic_demos.agentview.shape[0] == len(synthetic_demos.actions)  # the caller's copy is untouched
+    assert light.fingerprint == full.fingerprint
+    np.testing.assert_array_equal(light.demos.actions, full.demos.actions)
+    batch = make_batch(light, cfgs[0], light.train_frames[:4], None)
+    ref = make_batch(full, cfgs[0], full.train_frames[:4], None)
+    torch.testing.assert_close(batch.tokens, ref.tokens)
