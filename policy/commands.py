@@ -39,6 +39,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--batch-size", type=int, default=None, help="override the config's batch size")
     p.add_argument("--holdout-every", type=int, default=None,
                    help="override the held-out split: per task every N-th episode by seed (default 10)")
+    p.add_argument("--lambda-max", type=float, default=None, metavar="LAMBDA",
+                   help="stage 2: override λ_max of L = (1-λ) L_fresh + λ L_stale, in [0, 1] (preset: 0.5)")
     p.add_argument("--backbone-cameras", default=None, metavar="CAMS",
                    help="override the cameras the cloud backbone sees, comma-separated from "
                         f"{','.join(CAMERAS)} (stage 2 must match its stage-1 checkpoint)")
@@ -124,7 +126,8 @@ def _train(args: argparse.Namespace) -> int:
     torch.set_num_threads(args.threads)
     names = list(dict.fromkeys(args.config))
     overrides = {k: v for k, v in (("seed", args.seed), ("batch_size", args.batch_size),
-                                   ("holdout_every", args.holdout_every)) if v is not None}
+                                   ("holdout_every", args.holdout_every), ("lambda_max", args.lambda_max))
+                 if v is not None}
     steps = args.steps or []
     if len(steps) not in (0, 1, len(names)):
         print(f"--steps: give one value or one per --config ({len(names)}), got {len(steps)}", file=sys.stderr)

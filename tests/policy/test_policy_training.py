@@ -180,3 +180,12 @@ def test_release_images_keeps_labels_and_cache_only(synthetic_demos, policy_cach
     batch = make_batch(light, cfgs[0], light.train_frames[:4], None)
     ref = make_batch(full, cfgs[0], full.train_frames[:4], None)
     torch.testing.assert_close(batch.tokens, ref.tokens)
+
+
+def test_train_lambda_max_override_is_validated(tmp_path, capsys) -> None:
+    from cloudedge.cli import build_parser
+
+    args = build_parser().parse_args(["train", "--config", "cloudedge", "--lambda-max", "1.5",
+                                      "--demos", str(tmp_path / "absent")])
+    assert args.handler(args) == 2
+    assert "lambda_max=1.5 must lie in [0, 1]" in capsys.readouterr().err
