@@ -80,13 +80,11 @@ def _rho(text: str) -> float:
 
 
 def _run_demos(args: argparse.Namespace) -> int:
-    from sim.collection import collect_demos
+    from sim.collection import ActionNoise, collect_demos
     from sim.errors import SimError
 
     try:
         task_ids = _selected_tasks(args)
-        from sim.collection import ActionNoise
-
         noise = ActionNoise(sigma=args.action_noise, rho=args.noise_rho) if args.action_noise > 0 else None
         report = collect_demos(task_ids, args.episodes, args.out, workers=args.workers,
                                seed_start=args.seed_start, jpeg_quality=args.jpeg_quality,

@@ -12,7 +12,7 @@ sequence = t):
 | `agentview`  | image   | JPEG of the agent-view camera, observation at step t (RGB 128²) |
 | `wrist`      | image   | JPEG of the wrist camera, same instant                          |
 | `proprio`    | ndarray | float32 (8,): ee_pos_m (3), ee_rotvec (3), finger_pos_m (2)      |
-| `action`     | ndarray | float32 (7,): the normalised action executed after observation t |
+| `action`     | ndarray | float32 (7,): the normalised action the expert commanded after observation t (executed as is, or plus DART noise) |
 
 and one metadata record `episode` with string values: format_version, task_id, suite,
 instruction, seed, steps, success, control_hz, jpeg_quality, image_size_px, action_noise

@@ -159,7 +159,8 @@ def test_train_camera_override_is_validated_before_loading_demos(flag, tmp_path,
 
 
 def test_train_camera_override_reaches_the_model_config(synthetic_demos, policy_cache_root, tmp_path) -> None:
-    """What --backbone-cameras does: the stage-1 model sees both cameras' tokens, and training runs."""
+    """The config --backbone-cameras agentview,wrist produces: stage 1 trains on both cameras'
+    tokens and the checkpoint records them."""
     cfg = dataclasses.replace(preset("single_path"), steps=1, **STEPS)
     cfg = dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, backbone_cameras=("agentview", "wrist")))
     wdata = prepare_data(synthetic_demos, [cfg.model], holdout_every=3, cache_root=policy_cache_root, progress=False)
