@@ -837,7 +837,7 @@ def attribute_losses(frames_sent: int, cloud: Any, features_received: int, netem
 
     Causes (each counted by a process, never inferred from the gap itself):
     * `sender_superseded` — an edge's frame replaced in its sender slot before the sender thread
-      put it (`FrameSender.counts()["superseded"]`);
+      put it (`NewestWinsSender.counts()["superseded"]`);
     * `put_unmatched` — put while no subscriber matched the frame key (zenoh routes it nowhere);
     * `sender_errors` — the put raised;
     * `netem_<reason>` — dropped by the proxy's profile or queues (its stats JSON), `netem_pending`

@@ -49,7 +49,7 @@ _MAX_SUPERSEDED_KEPT = 10_000
 GRIP_OPEN = -1.0
 
 
-class FrameSender:
+class NewestWinsSender:
     """Puts payloads on `publisher` from its own thread through a one-slot, newest-wins mailbox.
 
     `offer` never waits on zenoh: a DROP put can wait up to `SessionConfig.drop_wait_us` for a
@@ -84,7 +84,7 @@ class FrameSender:
     def offer(self, payload: bytes) -> None:
         with self._cond:
             if self._closed:
-                raise RuntimeError("offer on a closed FrameSender")
+                raise RuntimeError("offer on a closed NewestWinsSender")
             self._counts["offered"] += 1
             if self._slot is not None:
                 self._counts["superseded"] += 1
@@ -172,11 +172,11 @@ class EdgeRunner:
         keys = config.keys
         robot = config.robot_id
         self._frame_pub = declare_stream_publisher(self.session, keys.frames("edge", robot))
-        self._frames = FrameSender(self._frame_pub, f"frame-sender-{robot}")
+        self._frames = NewestWinsSender(self._frame_pub, f"frame-sender-{robot}")
         self._telemetry_pub = self.session.declare_publisher(keys.telemetry(robot))
         # telemetry too leaves the loop through a sender: with the router gone a put waited out the
         # 50 ms drop wait on the loop thread (a 64 ms late tick in the router-restart fault)
-        self._telemetry = FrameSender(self._telemetry_pub, f"telemetry-sender-{robot}")
+        self._telemetry = NewestWinsSender(self._telemetry_pub, f"telemetry-sender-{robot}")
         self._token = self.session.liveliness().declare_token(keys.edge_alive(robot))
         self._log: Any = None
         if config.log_dir:
@@ -336,7 +336,7 @@ class EdgeRunner:
         return self._rejects.counts()
 
     def frame_counts(self) -> dict[str, int]:
-        """The frame sender's counts (see `FrameSender`)."""
+        """The frame sender's counts (see `NewestWinsSender`)."""
         return self._frames.counts()
 
     def superseded_frame_seqs(self) -> list[int]:

@@ -6,7 +6,7 @@ import threading
 import time
 
 from cloudedge.reliability import HOPS, attribute_losses
-from edge_client.runner import FrameSender
+from edge_client.runner import NewestWinsSender
 
 
 def _netem(up_received: int, up_released: int, down_received: int, down_released: int, **drops: int) -> dict:
@@ -78,7 +78,7 @@ class _SlowPublisher:
 
 def test_offer_never_waits_for_a_slow_put_and_supersessions_are_counted() -> None:
     publisher = _SlowPublisher(put_s=5.0)
-    sender = FrameSender(publisher)
+    sender = NewestWinsSender(publisher)
     t0 = time.monotonic()
     for i in range(10):
         sender.offer(bytes([i]))
@@ -94,7 +94,7 @@ def test_offer_never_waits_for_a_slow_put_and_supersessions_are_counted() -> Non
 
 def test_puts_before_any_subscriber_matches_are_counted_unmatched() -> None:
     publisher = _SlowPublisher(put_s=0.0, matching=False)
-    sender = FrameSender(publisher)
+    sender = NewestWinsSender(publisher)
     sender.offer(b"a")
     deadline = time.monotonic() + 5
     while sender.counts()["put"] < 1 and time.monotonic() < deadline:
@@ -108,7 +108,7 @@ def test_puts_before_any_subscriber_matches_are_counted_unmatched() -> None:
 
 def test_flush_waits_for_the_last_frame_to_be_put() -> None:
     publisher = _SlowPublisher(put_s=0.2)
-    sender = FrameSender(publisher)
+    sender = NewestWinsSender(publisher)
     sender.offer(b"last")
     assert sender.flush(5.0)
     assert publisher.payloads == [b"last"]
@@ -122,7 +122,7 @@ def test_flush_waits_for_the_last_frame_to_be_put() -> None:
 
 def test_superseded_offers_name_the_frames() -> None:
     publisher = _SlowPublisher(put_s=5.0)
-    sender = FrameSender(publisher)
+    sender = NewestWinsSender(publisher)
     sender.offer(b"0")
     deadline = time.monotonic() + 5
     while sender.counts()["put"] == 0 and not sender._busy and time.monotonic() < deadline:  # the thread took frame 0
