@@ -12,20 +12,9 @@ import logging
 import sys
 import time
 
+from common.cli_types import positive
+
 logger = logging.getLogger(__name__)
-
-
-def _positive(kind: type, name: str):  # -> argparse type callable
-    def parse(text: str):  # type: ignore[no-untyped-def]
-        try:
-            value = kind(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"{name} must be a {kind.__name__}, got {text!r}") from None
-        if not value > 0:
-            raise argparse.ArgumentTypeError(f"{name} must be > 0, got {text}")
-        return value
-
-    return parse
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -43,16 +32,16 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                     "and MCAP validity/recovery.")
     f.add_argument("--scenarios", default=",".join(SCENARIOS),
                    help=f"comma-separated subset, in order (default: all: {','.join(SCENARIOS)})")
-    f.add_argument("--freeze-s", type=_positive(float, "--freeze-s"), default=5.0, help="cloud SIGSTOP length (default 5)")
-    f.add_argument("--partition-short-s", type=_positive(float, "--partition-short-s"), default=2.0,
+    f.add_argument("--freeze-s", type=positive(float), default=5.0, help="cloud SIGSTOP length (default 5)")
+    f.add_argument("--partition-short-s", type=positive(float), default=2.0,
                    help="short partition (default 2)")
-    f.add_argument("--partition-long-s", type=_positive(float, "--partition-long-s"), default=30.0,
+    f.add_argument("--partition-long-s", type=positive(float), default=30.0,
                    help="long partition (default 30)")
-    f.add_argument("--loss-burst-s", type=_positive(float, "--loss-burst-s"), default=1.0,
+    f.add_argument("--loss-burst-s", type=positive(float), default=1.0,
                    help="100%% loss on the feature direction (default 1)")
-    f.add_argument("--down-s", type=_positive(float, "--down-s"), default=1.0,
+    f.add_argument("--down-s", type=positive(float), default=1.0,
                    help="how long a killed process stays down before its restart (default 1)")
-    f.add_argument("--settle-s", type=_positive(float, "--settle-s"), default=3.0,
+    f.add_argument("--settle-s", type=positive(float), default=3.0,
                    help="nominal time between faults (default 3)")
     _common(f)
     f.set_defaults(handler=_faults)
@@ -63,11 +52,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                     "drops (frames sent/received/superseded, features published/received, netem drops), each "
                     "hop's lost samples attributed to a counted cause (drops.attribution; what no counter covers "
                     "is 'unexplained') and feature-age percentiles. Robots run consecutive episodes of --steps steps.")
-    s.add_argument("--robots", type=_positive(int, "--robots"), default=8, help="simulated robots (default 8)")
-    s.add_argument("--minutes", type=_positive(float, "--minutes"), default=10.0, help="duration (default 10)")
-    s.add_argument("--warmup-s", type=_positive(float, "--warmup-s"), default=60.0,
+    s.add_argument("--robots", type=positive(int), default=8, help="simulated robots (default 8)")
+    s.add_argument("--minutes", type=positive(float), default=10.0, help="duration (default 10)")
+    s.add_argument("--warmup-s", type=positive(float), default=60.0,
                    help="memory growth is measured from here (default 60)")
-    s.add_argument("--sample-s", type=_positive(float, "--sample-s"), default=5.0, help="RSS sampling period (default 5)")
+    s.add_argument("--sample-s", type=positive(float), default=5.0, help="RSS sampling period (default 5)")
     _common(s, default_steps=600)
     s.set_defaults(handler=_soak)
 
@@ -78,9 +67,9 @@ def _common(p: argparse.ArgumentParser, default_steps: int = 0) -> None:
     p.add_argument("--checkpoint", default=None, metavar="DIR",
                    help="serve this trained checkpoint with `cloudedge cloud` (default: the synthetic backbone, "
                         "which measures the runtime, not the policy)")
-    p.add_argument("--ttl-ms", type=_positive(float, "--ttl-ms"), default=300.0, help="edge feature TTL (default 300)")
+    p.add_argument("--ttl-ms", type=positive(float), default=300.0, help="edge feature TTL (default 300)")
     if default_steps:
-        p.add_argument("--steps", type=_positive(int, "--steps"), default=default_steps,
+        p.add_argument("--steps", type=positive(int), default=default_steps,
                        help=f"steps per robot episode (default {default_steps} = 30 s)")
     p.add_argument("--out", default="runs/bench_reliability", help="logs and MCAP files go here")
     p.add_argument("--no-record", action="store_true", help="do not run the recorder")

@@ -12,6 +12,7 @@ import time
 from dataclasses import asdict
 from typing import TYPE_CHECKING, Any
 
+from common.cli_types import positive
 from common.shutdown import stop_event_on_signals, wait_for_stop
 
 if TYPE_CHECKING:  # annotations only: this module stays cheap to import
@@ -302,13 +303,6 @@ def _router(args: argparse.Namespace) -> int:
     return 0
 
 
-def _positive_float(text: str) -> float:
-    value = float(text)
-    if not value > 0:
-        raise argparse.ArgumentTypeError(f"must be > 0, got {text}")
-    return value
-
-
 def register(subparsers: Any) -> None:
     from common.session import add_session_arguments
 
@@ -319,12 +313,12 @@ def register(subparsers: Any) -> None:
     )
     p.add_argument("--out", required=True, help="MCAP file to write")
     p.add_argument("--keys", default="cloudedge/**", help="key expression to record (default: cloudedge/**)")
-    p.add_argument("--duration-s", type=_positive_float, default=None, help="stop after this many seconds")
+    p.add_argument("--duration-s", type=positive(float), default=None, help="stop after this many seconds")
     p.add_argument("--queue-size", type=int, default=65_536, help="samples buffered before dropping (default: 65536)")
-    p.add_argument("--flush-interval-s", type=_positive_float, default=1.0, help="MCAP flush period, s (default: 1)")
+    p.add_argument("--flush-interval-s", type=positive(float), default=1.0, help="MCAP flush period, s (default: 1)")
     p.add_argument("--no-views", action="store_true", help="write only the wire channels (no JSON/image/array views)")
     p.add_argument("--meta", action="append", default=[], metavar="KEY=VALUE", help="run metadata to store (repeatable)")
-    p.add_argument("--status-interval-s", type=_positive_float, default=5.0, help="progress line period, s (default: 5)")
+    p.add_argument("--status-interval-s", type=positive(float), default=5.0, help="progress line period, s (default: 5)")
     p.add_argument("--json", action="store_true", help="print the final statistics as JSON")
     p.add_argument("--stats-json", default=None, metavar="PATH",
                    help="also write the final statistics as JSON to PATH, atomically (temp file + rename), "

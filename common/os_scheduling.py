@@ -68,12 +68,6 @@ def current_policy() -> str:
 
 def rt_priority_arg(text: str) -> int:
     """argparse `type=` for --rt-priority: an int in [0, 99], 0 meaning normal scheduling."""
-    import argparse
+    from common.cli_types import bounded
 
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"must be an integer in [0, 99] (0 = off), got {text!r}") from None
-    if not 0 <= value <= 99:
-        raise argparse.ArgumentTypeError(f"must be in [0, 99] (0 = off), got {value}")
-    return value
+    return bounded(int, 0, 99, note="(0 = off)")(text)

@@ -11,29 +11,11 @@ import logging
 import os
 import sys
 
+from common.cli_types import bounded, positive
+
 logger = logging.getLogger(__name__)
 
 SUITE_CHOICES = ("spatial", "object", "goal", "long", "pilot")  # == sim.tasks.SUITES (checked in tests)
-
-
-def _positive_int(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}") from None
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"expected a positive integer, got {value}")
-    return value
-
-
-def _non_negative_int(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a non-negative integer, got {text!r}") from None
-    if value < 0:
-        raise argparse.ArgumentTypeError(f"expected a non-negative integer, got {value}")
-    return value
 
 
 def _selected_tasks(args: argparse.Namespace) -> list[str]:
@@ -56,27 +38,10 @@ def _add_selection(p: argparse.ArgumentParser) -> None:
                    help="task suite (repeatable; 'all' = every suite)")
     p.add_argument("--task", action="append", metavar="SUITE/NAME",
                    help="a single task id such as pilot/bear_in_box_dynamic (repeatable)")
-    p.add_argument("--workers", type=_positive_int, default=min(2, os.cpu_count() or 1),
+    p.add_argument("--workers", type=positive(int), default=min(2, os.cpu_count() or 1),
                    help="worker processes (default: 2, or 1 on a 1-core machine)")
-    p.add_argument("--seed-start", type=_non_negative_int, default=0, help="first seed (default 0)")
+    p.add_argument("--seed-start", type=bounded(int, 0), default=0, help="first seed (default 0)")
     p.add_argument("--json", action="store_true", help="print the summary as JSON on stdout")
-
-
-def _unit_float(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not a number (valid: 0..1)") from None
-    if not 0.0 <= value <= 1.0:
-        raise argparse.ArgumentTypeError(f"{value} is outside the valid range 0..1")
-    return value
-
-
-def _rho(text: str) -> float:
-    value = _unit_float(text)
-    if value >= 1.0:
-        raise argparse.ArgumentTypeError(f"{value} must be < 1 (valid: 0..<1)")
-    return value
 
 
 def _run_demos(args: argparse.Namespace) -> int:
@@ -145,15 +110,15 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                      "task id, seed). Failed expert episodes are not kept; the next seed replaces "
                      "them. Episodes already in OUT count toward --episodes."))
     _add_selection(p)
-    p.add_argument("--episodes", type=_positive_int, required=True, help="successful episodes per task")
+    p.add_argument("--episodes", type=positive(int), required=True, help="successful episodes per task")
     p.add_argument("--out", required=True, help="output directory")
     p.add_argument("--jpeg-quality", type=int, default=90, choices=range(1, 101), metavar="1..100",
                    help="JPEG quality (default 90)")
-    p.add_argument("--action-noise", type=_unit_float, default=0.0, metavar="SIGMA",
+    p.add_argument("--action-noise", type=bounded(float, 0, 1), default=0.0, metavar="SIGMA",
                    help="DART: add AR(1) Gaussian noise of this std (normalised units, 0..1; 1 = 15 mm "
                         "per step) to the executed translation; the recorded actions stay the expert's "
                         "clean labels (default 0 = clean demos)")
-    p.add_argument("--noise-rho", type=_rho, default=0.5, metavar="RHO",
+    p.add_argument("--noise-rho", type=bounded(float, 0, 1, hi_open=True), default=0.5, metavar="RHO",
                    help="step-to-step correlation of that noise, 0..<1 (default 0.5)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(handler=_run_demos)
@@ -164,7 +129,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                      "rendering off and report the success rate per task. Exit code 1 when a "
                      "task falls below --min-success."))
     _add_selection(p)
-    p.add_argument("--episodes", type=_positive_int, default=50, help="episodes per task (default 50)")
+    p.add_argument("--episodes", type=positive(int), default=50, help="episodes per task (default 50)")
     p.add_argument("--min-success", type=float, default=0.95,
                    help="success rate every task must reach for exit code 0 (default 0.95)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")

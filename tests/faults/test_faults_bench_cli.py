@@ -35,7 +35,7 @@ def test_bad_bench_arguments_fail_fast_naming_the_field(capsys: pytest.CaptureFi
     assert "--scenarios" in capsys.readouterr().err
     with pytest.raises(SystemExit):
         parser().parse_args(["bench", "soak", "--robots", "0"])
-    assert "--robots must be > 0" in capsys.readouterr().err
+    assert "--robots: must be an integer > 0" in capsys.readouterr().err
 
 
 def test_router_runs_one_fifo_level_below_the_robots(tmp_path) -> None:
