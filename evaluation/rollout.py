@@ -98,14 +98,17 @@ class PolicyRunner:
         return self._lang[instruction]
 
     @torch.inference_mode()
-    def frame_features(self, frames: Sequence[dict[str, np.ndarray]]) -> list[tuple[np.ndarray, np.ndarray | None]]:
-        """Per frame: (backbone image tokens (n_cam·P, C) float32, z = edge embedding or None).
-        Same arithmetic as policy.inference (fp16 round trip as in the training cache)."""
+    def frame_features(self, frames: Sequence[dict[str, np.ndarray]]
+                       ) -> list[tuple[tuple[np.ndarray, np.ndarray | None], np.ndarray | None]]:
+        """Per frame: ((backbone image tokens (n_cam·P, C) float32, spatial keypoints (n_cam·K, 2) or
+        None), z = edge embedding or None).  Same arithmetic as policy.inference (fp16 round trip as
+        in the training cache)."""
         cams = list(self.cfg.backbone_cameras)
         imgs = np.stack([f[c] for f in frames for c in cams])  # (N·n_cam, H, W, 3)
         maps = self.trunk.trunk(_channels_last(self.trunk.preprocess(torch.from_numpy(imgs))))
         n, nc = len(frames), len(cams)
         tokens = maps.flatten(2).transpose(1, 2).half().float().reshape(n, nc * maps.shape[2] * maps.shape[3], -1)
+        kp = self.model.keypoints(torch.from_numpy(imgs).reshape(n, nc, *imgs.shape[1:]))
         z = None
         if self.edge is not None:
             ecams = list(self.cfg.edge_cameras)
@@ -116,14 +119,16 @@ class PolicyRunner:
                 eimgs = np.stack([f[c] for f in frames for c in ecams])
                 emaps = self.edge.trunk(_channels_last(self.edge.preprocess(torch.from_numpy(eimgs))))
             z = self.edge.pooled(emaps).half().float().reshape(n, -1)
-        return [(tokens[i].numpy(), None if z is None else z[i].numpy()) for i in range(n)]
+        return [((tokens[i].numpy(), None if kp is None else kp[i].numpy()), None if z is None else z[i].numpy())
+                for i in range(n)]
 
     @torch.inference_mode()
-    def encode(self, tokens: Sequence[np.ndarray], langs: Sequence[torch.Tensor],
+    def encode(self, inputs: Sequence[tuple[np.ndarray, np.ndarray | None]], langs: Sequence[torch.Tensor],
                proprio: Sequence[np.ndarray]) -> np.ndarray:
-        """Backbone: (B, L, D) float32 features."""
+        """Backbone on per-frame (tokens, keypoints) from `frame_features`: (B, L, D) float32 features."""
         p = self.model.normalize_proprio(torch.from_numpy(np.stack(proprio).astype(np.float32)))
-        h = self.model.encode(torch.from_numpy(np.stack(tokens)), torch.stack(list(langs)), p)
+        kp = (torch.from_numpy(np.stack([k for _, k in inputs])) if self.cfg.spatial_keypoints else None)
+        h = self.model.encode(torch.from_numpy(np.stack([t for t, _ in inputs])), torch.stack(list(langs)), p, kp)
         return h.numpy()
 
     @torch.inference_mode()
@@ -146,7 +151,7 @@ class FrameHistory:
     def __init__(self, d_max: int) -> None:
         self.d_max = d_max
         self.obs: dict[int, dict[str, np.ndarray]] = {}
-        self.feats: dict[int, tuple[np.ndarray, np.ndarray | None]] = {}
+        self.feats: dict[int, tuple[tuple[np.ndarray, np.ndarray | None], np.ndarray | None]] = {}
         self.h: dict[int, np.ndarray] = {}
 
     def push(self, t: int, obs: dict[str, np.ndarray]) -> None:

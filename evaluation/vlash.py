@@ -89,7 +89,8 @@ def train_vlash(init_from: Path, demos: Any, out_dir: Path, cfg: VlashConfig, ca
             batch = make_batch(data, model.cfg, frames, img_frames)
             assert batch.stale_tokens is not None
             # image of t − d; state (proprio) and action targets of t
-            h = model.encode(batch.stale_tokens, batch.lang, model.normalize_proprio(batch.proprio))
+            h = model.encode(batch.stale_tokens, batch.lang, model.normalize_proprio(batch.proprio),
+                             model.keypoints(batch.stale_images))
             loss = l1(model.act(h), model.normalize_actions(batch.target))
             opt.zero_grad(set_to_none=True)
             loss.backward()

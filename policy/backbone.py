@@ -55,7 +55,8 @@ class Block(nn.Module):
 
 
 class TokenBackbone(nn.Module):
-    """Image tokens (B, n_cam·P, C), sentence embedding (B, 384), normalised proprio (B, 8) → h (B, L, D)."""
+    """Image tokens (B, n_cam·P, C), sentence embedding (B, 384), normalised proprio (B, 8) and, with
+    the spatial pathway on, keypoints (B, n_cam·K, 2) from `keypoints(images)` → h (B, L, D)."""
 
     def __init__(self, cfg: ModelConfig) -> None:
         super().__init__()
@@ -65,18 +66,36 @@ class TokenBackbone(nn.Module):
         n_img = len(cfg.backbone_cameras) * tokens_per_camera(cfg)
         self.img_norm = nn.LayerNorm(c)
         self.img_proj = nn.Linear(c, d)
+        self.n_keypoints = len(cfg.backbone_cameras) * cfg.spatial_keypoints
+        if self.n_keypoints:
+            from policy.spatial import SpatialKeypointNet
+
+            self.spatial = SpatialKeypointNet(cfg)
+            self.kp_proj = nn.Linear(2, d)
+            n_img += self.n_keypoints
         self.lang_proj = nn.Linear(LANG_DIM, d)
         self.proprio_proj = nn.Linear(cfg.proprio_dim, d)
-        # one learned embedding per context position (camera × spatial cell, language, proprio)
+        # one learned embedding per context position (camera × spatial cell, keypoint, language, proprio)
         self.ctx_pos = nn.Parameter(torch.randn(n_img + 2, d) * 0.02)
         self.queries = nn.Parameter(torch.randn(cfg.n_action_tokens, d) * 0.02)
         self.blocks = nn.ModuleList(Block(d, cfg.n_heads, cfg.mlp_ratio) for _ in range(cfg.n_layers))
         self.ln_f = nn.LayerNorm(d)
 
-    def forward(self, img_tokens: torch.Tensor, lang: torch.Tensor, proprio: torch.Tensor) -> torch.Tensor:
+    def keypoints(self, images_uint8: torch.Tensor) -> torch.Tensor:
+        """Spatial pathway: (B, n_cam, H, W, 3) uint8 backbone-camera images → (B, n_cam·K, 2)."""
+        b, n_cam = images_uint8.shape[:2]
+        return self.spatial(images_uint8.flatten(0, 1)).reshape(b, n_cam * self.cfg.spatial_keypoints, 2)
+
+    def forward(self, img_tokens: torch.Tensor, lang: torch.Tensor, proprio: torch.Tensor,
+                keypoints: torch.Tensor | None = None) -> torch.Tensor:
         b = img_tokens.shape[0]
-        ctx = torch.cat([self.img_proj(self.img_norm(img_tokens)),
-                         self.lang_proj(lang)[:, None], self.proprio_proj(proprio)[:, None]], dim=1)
+        parts = [self.img_proj(self.img_norm(img_tokens))]
+        if self.n_keypoints:
+            if keypoints is None or keypoints.shape[1:] != (self.n_keypoints, 2):
+                got = None if keypoints is None else tuple(keypoints.shape)
+                raise ValueError(f"keypoints: this backbone needs (B, {self.n_keypoints}, 2), got {got}")
+            parts.append(self.kp_proj(keypoints))
+        ctx = torch.cat([*parts, self.lang_proj(lang)[:, None], self.proprio_proj(proprio)[:, None]], dim=1)
         queries = self.queries.expand(b, -1, -1)
         if self.cfg.lang_to_queries:
             queries = queries + ctx[:, -2:-1]  # the instruction token, on every action query

@@ -14,7 +14,8 @@ from policy.config import CAMERAS
 logger = logging.getLogger(__name__)
 
 PRESET_NAMES = ("single_path", "cloudedge", "ablate_no_vision", "ablate_large_encoder",
-                "ablate_fresh_only", "ablate_stale_only", "ablate_both", "cloudedge_edge_proprio")
+                "ablate_fresh_only", "ablate_stale_only", "ablate_both", "cloudedge_edge_proprio",
+                "single_path_spatial", "cloudedge_spatial")
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -168,7 +169,8 @@ def _train(args: argparse.Namespace) -> int:
             init = None
             if cfg.stage == "dualpath":
                 # stage 2 starts from the stage-1 model trained in this same invocation, if any
-                init = Path(args.init or (outs["single_path"] if "single_path" in outs else cfg.init_from))
+                stage1 = Path(cfg.init_from).name if cfg.init_from else ""
+                init = Path(args.init or (outs[stage1] if stage1 in outs else cfg.init_from))
             trainer = Trainer(cfg, data, outs[cfg.name], init_from=init,
                               demos_path=f"{args.demos} (max {args.max_episodes_per_task or 'all'} episodes/task)")
             if args.resume:

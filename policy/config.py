@@ -10,6 +10,8 @@ Presets (`cloudedge train --config NAME`):
   ablate_stale_only      stage 2 with L = L_stale (λ ≡ 1)
   ablate_both            stage 2 with both paths (identical to `cloudedge`; Table 2a's last row)
   cloudedge_edge_proprio `cloudedge` plus current proprio fed to the edge head (not in the paper)
+  single_path_spatial    `single_path` plus the trainable spatial-keypoint image pathway (policy/spatial.py)
+  cloudedge_spatial      `cloudedge` on a `single_path_spatial` backbone
 """
 
 from __future__ import annotations
@@ -68,6 +70,13 @@ class ModelConfig:
     # lang_to_queries: also add the projected instruction to every action query.
     lang_whitening: bool = True
     lang_to_queries: bool = True
+    # Trainable spatial-keypoint pathway (policy/spatial.py), off when 0: a small conv stack on each
+    # backbone camera's raw image → spatial soft-argmax → this many (x, y) keypoint tokens, trained
+    # end to end with the backbone (stage 1; frozen under stage-2 LoRA like the rest of f_θ).
+    spatial_keypoints: int = 0
+    spatial_channels: int = 32  # conv width (a multiple of 16: GroupNorm(8) on half and full width)
+    spatial_shift_px: int = 4  # training-time random shift augmentation, ±pixels
+
 
     def __post_init__(self) -> None:
         for name in ("chunk_len", "action_dim", "proprio_dim", "image_size_px", "d_model", "n_layers",
@@ -87,6 +96,12 @@ class ModelConfig:
                 _check_choice(cams_name, cam, CAMERAS)
         if self.lora_rank < 0:
             raise ConfigError(f"lora_rank={self.lora_rank} must be >= 0")
+        if self.spatial_keypoints < 0:
+            raise ConfigError(f"spatial_keypoints={self.spatial_keypoints} must be >= 0 (0 = off)")
+        if self.spatial_channels <= 0 or self.spatial_channels % 16:
+            raise ConfigError(f"spatial_channels={self.spatial_channels} must be a positive multiple of 16")
+        if not 0 <= self.spatial_shift_px < self.image_size_px // 2:
+            raise ConfigError(f"spatial_shift_px={self.spatial_shift_px} must lie in [0, {self.image_size_px // 2})")
 
     @property
     def n_action_tokens(self) -> int:
@@ -139,6 +154,7 @@ class TrainConfig:
 
 _SINGLE = ModelConfig(head="single")
 _CLOUDEDGE = ModelConfig(head="vision", edge_encoder="lite0", lora_rank=8)
+_SPATIAL = 32  # keypoints of the *_spatial presets
 
 PRESETS: dict[str, TrainConfig] = {
     "single_path": TrainConfig(name="single_path", stage="single", model=_SINGLE, steps=3000),
@@ -159,6 +175,12 @@ PRESETS: dict[str, TrainConfig] = {
                                           init_from="checkpoints/single_path", steps=2000),
     "ablate_both": TrainConfig(name="ablate_both", stage="dualpath", model=_CLOUDEDGE,
                                init_from="checkpoints/single_path", steps=2000),
+    "single_path_spatial": TrainConfig(name="single_path_spatial", stage="single",
+                                       model=dataclasses.replace(_SINGLE, spatial_keypoints=_SPATIAL),
+                                       steps=3000),
+    "cloudedge_spatial": TrainConfig(name="cloudedge_spatial", stage="dualpath",
+                                     model=dataclasses.replace(_CLOUDEDGE, spatial_keypoints=_SPATIAL),
+                                     init_from="checkpoints/single_path_spatial", steps=2000),
 }
 
 

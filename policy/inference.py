@@ -60,8 +60,9 @@ def model_version(config: dict) -> str:
 
 
 class TokenCloudBackbone:
-    """Our CPU backbone: frozen EfficientNet-Lite trunk tokens + MiniLM instruction embedding +
-    proprio → TokenBackbone transformer → h (B, 56, D)."""
+    """Our CPU backbone: frozen EfficientNet-Lite trunk tokens (+ the trainable spatial keypoints,
+    when the checkpoint has them) + MiniLM instruction embedding + proprio → TokenBackbone
+    transformer → h (B, 56, D)."""
 
     def __init__(self, model: PolicyModel, version: str) -> None:
         from policy.efficientnet_lite import load_efficientnet_lite
@@ -89,7 +90,7 @@ class TokenCloudBackbone:
         b = len(instructions)
         if proprio.shape != (b, self.cfg.proprio_dim):
             raise ConfigError(f"proprio: expected ({b}, {self.cfg.proprio_dim}), got {proprio.shape}")
-        tokens = []
+        tokens, raw = [], []
         for cam in self.cfg.backbone_cameras:
             if cam not in frames:
                 raise ConfigError(f"frames: camera {cam!r} missing; this backbone needs {list(self.cfg.backbone_cameras)}")
@@ -99,8 +100,10 @@ class TokenCloudBackbone:
                 raise ConfigError(f"frames[{cam!r}]: batch {len(img)} != {b} instructions")
             t = self.trunk.trunk(self.trunk.preprocess(torch.from_numpy(img)))
             tokens.append(t.flatten(2).transpose(1, 2).half().float())  # fp16 round trip as in the training cache
+            raw.append(torch.from_numpy(img))
         p = self.model.normalize_proprio(torch.from_numpy(proprio))
-        h = self.model.encode(torch.cat(tokens, dim=1), self._lang(instructions), p)
+        kp = self.model.keypoints(torch.stack(raw, dim=1)) if self.cfg.spatial_keypoints else None
+        h = self.model.encode(torch.cat(tokens, dim=1), self._lang(instructions), p, kp)
         return h.numpy().astype(np.float32)
 
 

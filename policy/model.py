@@ -82,9 +82,20 @@ class PolicyModel(nn.Module):
     def normalize_proprio(self, p: torch.Tensor) -> torch.Tensor:
         return (p - self.proprio_mean) / self.proprio_std
 
-    def encode(self, img_tokens: torch.Tensor, lang: torch.Tensor, proprio_norm: torch.Tensor) -> torch.Tensor:
-        """f_θ on cached/frozen inputs → h (B, L, D).  `lang`: raw sentence embeddings (B, 384)."""
-        return self.backbone(img_tokens, (lang - self.lang_mean) @ self.lang_whiten, proprio_norm)
+    def keypoints(self, images_uint8: torch.Tensor | None) -> torch.Tensor | None:
+        """The backbone's trainable spatial pathway on (B, n_cam, H, W, 3) uint8 images of its
+        cameras → (B, n_cam·K, 2); None when the config has no spatial pathway."""
+        if not self.cfg.spatial_keypoints:
+            return None
+        if images_uint8 is None:
+            raise ValueError("images: this backbone's spatial pathway needs its cameras' raw images")
+        return self.backbone.keypoints(images_uint8)
+
+    def encode(self, img_tokens: torch.Tensor, lang: torch.Tensor, proprio_norm: torch.Tensor,
+               keypoints: torch.Tensor | None = None) -> torch.Tensor:
+        """f_θ on cached/frozen inputs → h (B, L, D).  `lang`: raw sentence embeddings (B, 384);
+        `keypoints`: `self.keypoints(images)` when the config has the spatial pathway."""
+        return self.backbone(img_tokens, (lang - self.lang_mean) @ self.lang_whiten, proprio_norm, keypoints)
 
     def act(self, h: torch.Tensor, z: torch.Tensor | None = None,
             proprio_norm: torch.Tensor | None = None) -> torch.Tensor:

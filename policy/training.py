@@ -35,7 +35,8 @@ logger = logging.getLogger(__name__)
 # ModelConfig fields that define the backbone; stage 2 must match its stage-1 checkpoint on these.
 BACKBONE_FIELDS: tuple[str, ...] = ("chunk_len", "action_dim", "proprio_dim", "image_size_px", "image_trunk",
                                     "backbone_cameras", "d_model", "n_layers", "n_heads", "mlp_ratio",
-                                    "lang_whitening", "lang_to_queries")
+                                    "lang_whitening", "lang_to_queries", "spatial_keypoints",
+                                    "spatial_channels", "spatial_shift_px")
 STATE_TENSORS = "train_state.safetensors"
 STATE_JSON = "train_state.json"
 
@@ -94,7 +95,8 @@ def prepare_data(demos: DemoArraysLike, model_cfgs: list[ModelConfig], holdout_e
                  release_images: bool = False) -> TrainData:
     """Index the demos, split episodes, build/load the cache for every model config listed.
     `release_images`: the returned TrainData holds a copy of `demos` whose agentview / wrist are
-    empty — training reads only the cache, and the decoded images are most of the memory (720
+    empty (except the backbone cameras of a config with the trainable spatial pathway, which reads
+    raw images) — training otherwise reads only the cache, and the decoded images are most of the memory (720
     demos ≈ 7.5 GB); a caller that then drops its own reference frees them, so two trainings fit
     side by side."""
     index = EpisodeIndex.from_arrays(demos.episode, demos.step)
@@ -111,8 +113,9 @@ def prepare_data(demos: DemoArraysLike, model_cfgs: list[ModelConfig], holdout_e
         raise ConfigError(f"holdout_every={holdout_every} leaves no training frames")
     fp = fingerprint(demos)
     if release_images:
+        keep = {c for m in model_cfgs if m.spatial_keypoints for c in m.backbone_cameras}
         demos = dataclasses.replace(demos, **{name: np.empty((0, *getattr(demos, name).shape[1:]), np.uint8)  # type: ignore[type-var]
-                                              for name in ("agentview", "wrist")})
+                                              for name in ("agentview", "wrist") if name not in keep})
     return TrainData(demos, index, cache, held, train_frames, fp)
 
 
@@ -127,6 +130,8 @@ class Batch:
     stale_proprio: torch.Tensor | None  # (B, 8) proprio of o_{t-d}
     frames: np.ndarray  # (B,) flat index of t
     stale_frames: np.ndarray | None  # (B,) flat index of t-d
+    images: torch.Tensor | None = None  # (B, n_cam, H, W, 3) uint8 backbone cameras of o_t (spatial pathway)
+    stale_images: torch.Tensor | None = None  # the same for o_{t-d}
 
 
 def make_batch(data: TrainData, cfg: ModelConfig, frames: np.ndarray, stale_frames: np.ndarray | None) -> Batch:
@@ -135,6 +140,15 @@ def make_batch(data: TrainData, cfg: ModelConfig, frames: np.ndarray, stale_fram
 
     def tok(f: np.ndarray) -> torch.Tensor:
         return torch.from_numpy(data.cache.image_tokens(cfg.image_trunk, cfg.backbone_cameras, f))
+
+    def raw(f: np.ndarray | None) -> torch.Tensor | None:
+        if not cfg.spatial_keypoints or f is None:
+            return None
+        for c in cfg.backbone_cameras:
+            if len(getattr(d, c)) == 0:
+                raise ConfigError(f"spatial_keypoints: the {c} images were released (prepare_data was not "
+                                  "given this config)")
+        return torch.from_numpy(np.stack([getattr(d, c)[f] for c in cfg.backbone_cameras], axis=1))
 
     chunk = data.index.chunk_indices(frames, cfg.chunk_len)
     z = (torch.from_numpy(data.cache.edge_features(cfg.edge_encoder, cfg.edge_cameras, frames))
@@ -148,7 +162,7 @@ def make_batch(data: TrainData, cfg: ModelConfig, frames: np.ndarray, stale_fram
         stale_tokens=tok(stale_frames) if stale_frames is not None else None,
         stale_proprio=(torch.from_numpy(np.asarray(d.proprio[stale_frames], np.float32))
                        if stale_frames is not None else None),
-        frames=frames, stale_frames=stale_frames)
+        frames=frames, stale_frames=stale_frames, images=raw(frames), stale_images=raw(stale_frames))
 
 
 def forward_losses(model: PolicyModel, batch: Batch, lam: float) -> tuple[torch.Tensor, float, float]:
@@ -156,12 +170,17 @@ def forward_losses(model: PolicyModel, batch: Batch, lam: float) -> tuple[torch.
     target = model.normalize_actions(batch.target)
     p_now = model.normalize_proprio(batch.proprio)
     if batch.stale_tokens is None:
-        loss = l1(model.act(model.encode(batch.tokens, batch.lang, p_now)), target)
+        kp = model.keypoints(batch.images)
+        loss = l1(model.act(model.encode(batch.tokens, batch.lang, p_now, kp)), target)
         return loss, float(loss.detach()), float("nan")
     assert batch.stale_proprio is not None
+    kp = None
+    if model.cfg.spatial_keypoints:
+        assert batch.images is not None and batch.stale_images is not None
+        kp = model.keypoints(torch.cat([batch.images, batch.stale_images]))
     # One backbone pass over [fresh; stale]: both halves stay in the graph (stale is not detached).
     h = model.encode(torch.cat([batch.tokens, batch.stale_tokens]), torch.cat([batch.lang, batch.lang]),
-                     torch.cat([p_now, model.normalize_proprio(batch.stale_proprio)]))
+                     torch.cat([p_now, model.normalize_proprio(batch.stale_proprio)]), kp)
     h_fresh, h_stale = h.chunk(2)
     pred_fresh = model.act(h_fresh, batch.z, p_now)
     pred_stale = model.act(h_stale, batch.z, p_now)  # the same current z_t (and proprio) for both paths

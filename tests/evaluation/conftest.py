@@ -25,4 +25,11 @@ def tiny_checkpoints(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path
     data = prepare_data(demos, [s1.model, s2.model], 2, cache_root=root / "cache", progress=False)
     Trainer(s1, data, root / "single_path").run(progress=False)
     Trainer(s2, data, root / "cloudedge", init_from=root / "single_path").run(progress=False)
-    return {"single_path": root / "single_path", "cloudedge": root / "cloudedge", "root": root}
+    # the trainable spatial-keypoint pathway (reads raw images, so its own data without release)
+    s1s = dataclasses.replace(preset("single_path_spatial"), **fast)
+    s2s = dataclasses.replace(preset("cloudedge_spatial"), **fast)
+    sdata = prepare_data(demos, [s1s.model, s2s.model], 2, cache_root=root / "cache", progress=False)
+    Trainer(s1s, sdata, root / "single_path_spatial").run(progress=False)
+    Trainer(s2s, sdata, root / "cloudedge_spatial", init_from=root / "single_path_spatial").run(progress=False)
+    return {"single_path": root / "single_path", "cloudedge": root / "cloudedge",
+            "cloudedge_spatial": root / "cloudedge_spatial", "root": root}
