@@ -15,6 +15,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from policy.config import ModelConfig
+from policy.errors import ConfigError
 from policy.efficientnet_lite import HEAD_CHANNELS  # noqa: F401  (re-exported width of pooled features)
 from policy.minilm import EMBED_DIM as LANG_DIM
 
@@ -93,7 +94,7 @@ class TokenBackbone(nn.Module):
         if self.n_keypoints:
             if keypoints is None or keypoints.shape[1:] != (self.n_keypoints, 2):
                 got = None if keypoints is None else tuple(keypoints.shape)
-                raise ValueError(f"keypoints: this backbone needs (B, {self.n_keypoints}, 2), got {got}")
+                raise ConfigError(f"keypoints: this backbone needs (B, {self.n_keypoints}, 2), got {got}")
             parts.append(self.kp_proj(keypoints))
         ctx = torch.cat([*parts, self.lang_proj(lang)[:, None], self.proprio_proj(proprio)[:, None]], dim=1)
         queries = self.queries.expand(b, -1, -1)

@@ -9,6 +9,7 @@ from torch import nn
 
 from policy.backbone import TokenBackbone
 from policy.config import ModelConfig
+from policy.errors import ConfigError
 from policy.heads import L1RegressionHead, VisionAugmentedHead
 from policy.lora import apply_lora
 from policy.minilm import EMBED_DIM as LANG_DIM
@@ -88,7 +89,7 @@ class PolicyModel(nn.Module):
         if not self.cfg.spatial_keypoints:
             return None
         if images_uint8 is None:
-            raise ValueError("images: this backbone's spatial pathway needs its cameras' raw images")
+            raise ConfigError("images: this backbone's spatial pathway needs its cameras' raw images")
         return self.backbone.keypoints(images_uint8)
 
     def encode(self, img_tokens: torch.Tensor, lang: torch.Tensor, proprio_norm: torch.Tensor,

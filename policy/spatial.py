@@ -7,7 +7,9 @@ convolutional stack trained end to end from the raw camera image, followed by a 
 (Levine et al. 2016; robomimic's `SpatialSoftmax`): K learned feature maps, each reduced to the
 expected image coordinate (x, y) ∈ [−1, 1]² of its softmax.  The backbone turns each keypoint into
 one context token.  Training adds a random shift of up to `spatial_shift_px` pixels (DrQ-style
-replicate pad + crop), the standard regulariser for this kind of encoder.
+replicate pad + crop), the standard regulariser for this kind of encoder; under stage 2 the conv
+is frozen but, in training mode, still sees shifted images, so the LoRA adapters train on the
+same augmentation.  In eval mode (every checkpoint load) there is no shift.
 """
 
 from __future__ import annotations

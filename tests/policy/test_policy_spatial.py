@@ -62,9 +62,9 @@ def test_backbone_refuses_to_run_without_its_keypoints() -> None:
     from policy.model import PolicyModel
 
     model = PolicyModel(ModelConfig(spatial_keypoints=4))
-    with pytest.raises(ValueError, match="raw images"):
+    with pytest.raises(ConfigError, match="raw images"):
         model.keypoints(None)
-    with pytest.raises(ValueError, match=r"keypoints: this backbone needs \(B, 4, 2\)"):
+    with pytest.raises(ConfigError, match=r"keypoints: this backbone needs \(B, 4, 2\)"):
         model.encode(torch.zeros(1, 16, 320), torch.zeros(1, 384), torch.zeros(1, 8))
 
 
