@@ -23,29 +23,28 @@ def _describe(kind: type, lo: float | None, hi: float | None, lo_open: bool, hi_
 
 
 def bounded(kind: type[N], lo: float | None = None, hi: float | None = None, *, lo_open: bool = False,
-            hi_open: bool = False, name: str = "", note: str = "") -> Callable[[str], N]:
+            hi_open: bool = False, note: str = "") -> Callable[[str], N]:
     """A parser of `kind` (int or float) values within [lo, hi] (either end open or absent).
-    `name` prefixes the message (argparse already names the option; benches that re-raise do not),
-    `note` is appended, e.g. "(0 = off)".  NaN and infinities are rejected for floats."""
+    `note` is appended to the message, e.g. "(0 = off)".  NaN and infinities are rejected for
+    floats."""
     want = _describe(kind, lo, hi, lo_open, hi_open) + (f" {note}" if note else "")
-    prefix = f"{name} " if name else ""
 
     def parse(text: str) -> N:
         try:
             value = kind(text)
         except ValueError:
-            raise argparse.ArgumentTypeError(f"{prefix}must be {want}, got {text!r}") from None
+            raise argparse.ArgumentTypeError(f"must be {want}, got {text!r}") from None
         bad = (isinstance(value, float) and not math.isfinite(value)
                or lo is not None and (value <= lo if lo_open else value < lo)
                or hi is not None and (value >= hi if hi_open else value > hi))
         if bad:
-            raise argparse.ArgumentTypeError(f"{prefix}must be {want}, got {text!r}")
+            raise argparse.ArgumentTypeError(f"must be {want}, got {text!r}")
         return value
 
     parse.__name__ = kind.__name__  # argparse's fallback message names the type
     return parse
 
 
-def positive(kind: type[N], name: str = "") -> Callable[[str], N]:
+def positive(kind: type[N]) -> Callable[[str], N]:
     """`kind` > 0."""
-    return bounded(kind, 0, lo_open=True, name=name)
+    return bounded(kind, 0, lo_open=True)

@@ -77,7 +77,6 @@ class ModelConfig:
     spatial_channels: int = 32  # conv width (a multiple of 16: GroupNorm(8) on half and full width)
     spatial_shift_px: int = 4  # training-time random shift augmentation, ±pixels
 
-
     def __post_init__(self) -> None:
         for name in ("chunk_len", "action_dim", "proprio_dim", "image_size_px", "d_model", "n_layers",
                      "n_heads", "mlp_ratio", "head_hidden", "head_blocks"):

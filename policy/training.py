@@ -174,10 +174,8 @@ def forward_losses(model: PolicyModel, batch: Batch, lam: float) -> tuple[torch.
         loss = l1(model.act(model.encode(batch.tokens, batch.lang, p_now, kp)), target)
         return loss, float(loss.detach()), float("nan")
     assert batch.stale_proprio is not None
-    kp = None
-    if model.cfg.spatial_keypoints:
-        assert batch.images is not None and batch.stale_images is not None
-        kp = model.keypoints(torch.cat([batch.images, batch.stale_images]))
+    kp = model.keypoints(None if batch.images is None or batch.stale_images is None
+                         else torch.cat([batch.images, batch.stale_images]))
     # One backbone pass over [fresh; stale]: both halves stay in the graph (stale is not detached).
     h = model.encode(torch.cat([batch.tokens, batch.stale_tokens]), torch.cat([batch.lang, batch.lang]),
                      torch.cat([p_now, model.normalize_proprio(batch.stale_proprio)]), kp)
