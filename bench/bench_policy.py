@@ -5,6 +5,8 @@
 
 Usage: .venv/bin/python bench/bench_policy.py [--checkpoint checkpoints/cloudedge] [--threads 1] [--iters 300] [--json]
 Without a trained checkpoint (--untrained) it times a freshly initialised model of the same config.
+--vs-unfolded also times the edge step with the encoder's BatchNorms left unfolded (the module as
+shipped by its weights), interleaved iteration by iteration with the folded one, and reports the ratio.
 """
 
 from __future__ import annotations
@@ -35,6 +37,20 @@ def _time(fn, iters: int, warmup: int = 20) -> dict[str, float]:
     return _stats(ns)
 
 
+def _time_interleaved(fns: list, iters: int, warmup: int = 20) -> list[dict[str, float]]:
+    """Time several callables alternately (A B A B …) so machine noise hits them alike."""
+    for _ in range(warmup):
+        for fn in fns:
+            fn()
+    ns: list[list[int]] = [[] for _ in fns]
+    for _ in range(iters):
+        for i, fn in enumerate(fns):
+            t0 = time.perf_counter_ns()
+            fn()
+            ns[i].append(time.perf_counter_ns() - t0)
+    return [_stats(n) for n in ns]
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--checkpoint", default="checkpoints/cloudedge", help="checkpoint dir (vision or single head)")
@@ -45,6 +61,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--threads", type=int, default=1, help="torch threads for the edge step (default 1)")
     ap.add_argument("--backbone-threads", type=int, default=2, help="torch threads for the backbone step")
     ap.add_argument("--iters", type=int, default=300, help="timed iterations per measurement")
+    ap.add_argument("--vs-unfolded", action="store_true",
+                    help="also time the edge step with an unfolded-BatchNorm encoder, interleaved, and report the ratio")
     ap.add_argument("--json", action="store_true", help="machine-readable output")
     args = ap.parse_args(argv)
 
@@ -79,7 +97,18 @@ def main(argv: list[str] | None = None) -> int:
                            max(50, args.iters // 3))
     torch.set_num_threads(args.threads)
     h16 = h[0].astype(np.float16)  # as it arrives over the wire
-    edge_stats = _time(lambda: edge.act(h16, av, wr, proprio), args.iters)
+    unfolded_stats = None
+    if args.vs_unfolded and edge.encoder is not None:
+        import copy
+
+        from policy.efficientnet_lite import load_efficientnet_lite
+
+        unfolded = copy.copy(edge)
+        unfolded.encoder = load_efficientnet_lite(edge.cfg.edge_encoder, fold_batchnorm=False)
+        edge_stats, unfolded_stats = _time_interleaved(
+            [lambda: edge.act(h16, av, wr, proprio), lambda: unfolded.act(h16, av, wr, proprio)], args.iters)
+    else:
+        edge_stats = _time(lambda: edge.act(h16, av, wr, proprio), args.iters)
     head_stats = None
     if edge.encoder is not None:
         z = torch.zeros(1, 1280 * len(edge.cfg.edge_cameras))
@@ -94,6 +123,8 @@ def main(argv: list[str] | None = None) -> int:
               "edge_cameras": list(edge.cfg.edge_cameras), "image_px": 128,
               "edge_step": {"threads": args.threads, **edge_stats},
               "edge_head_only": head_stats and {"threads": args.threads, **head_stats},
+              "edge_step_unfolded": unfolded_stats and {"threads": args.threads, **unfolded_stats},
+              "unfolded_over_folded_p50": unfolded_stats and round(unfolded_stats["p50_ms"] / edge_stats["p50_ms"], 3),
               "backbone_step": {"threads": args.backbone_threads, **backbone_stats},
               "feature_shape": list(backbone.feature_shape)}
     if args.json:
@@ -103,6 +134,9 @@ def main(argv: list[str] | None = None) -> int:
         print(f"{source}: edge step ({edge.cfg.head} head, encoder {edge.cfg.edge_encoder} on "
               f"{list(edge.cfg.edge_cameras)}, {args.threads} thread) p50 {e['p50_ms']} ms p95 {e['p95_ms']} ms "
               f"p99 {e['p99_ms']} ms")
+        if unfolded_stats:
+            print(f"  unfolded BatchNorm (interleaved) p50 {unfolded_stats['p50_ms']} ms p95 {unfolded_stats['p95_ms']} ms "
+                  f"→ folded is {result['unfolded_over_folded_p50']}× faster at p50")
         if head_stats:
             print(f"  head only p50 {head_stats['p50_ms']} ms p95 {head_stats['p95_ms']} ms")
         print(f"  backbone step ({args.backbone_threads} threads) p50 {b['p50_ms']} ms p95 {b['p95_ms']} ms")

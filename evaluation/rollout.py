@@ -111,14 +111,18 @@ class PolicyRunner:
         kp = self.model.keypoints(torch.from_numpy(imgs).reshape(n, nc, *imgs.shape[1:]))
         z = None
         if self.edge is not None:
+            # z_t per edge camera: reuse the backbone's trunk maps where the encoder and camera are the
+            # same (the agentview under the default Lite0), run the edge trunk only on the others
             ecams = list(self.cfg.edge_cameras)
-            if self.edge is self.trunk and all(c in cams for c in ecams):
-                sel = [i * nc + cams.index(c) for i in range(n) for c in ecams]
-                emaps = maps[sel]
-            else:
-                eimgs = np.stack([f[c] for f in frames for c in ecams])
+            shared = [c for c in ecams if self.edge is self.trunk and c in cams]
+            own = [c for c in ecams if c not in shared]
+            per_cam: dict[str, torch.Tensor] = {c: maps[[i * nc + cams.index(c) for i in range(n)]] for c in shared}
+            if own:
+                eimgs = np.stack([f[c] for c in own for f in frames])  # camera-major: (n_own·N, H, W, 3)
                 emaps = self.edge.trunk(_channels_last(self.edge.preprocess(torch.from_numpy(eimgs))))
-            z = self.edge.pooled(emaps).half().float().reshape(n, -1)
+                per_cam.update({c: emaps[j * n:(j + 1) * n] for j, c in enumerate(own)})
+            pooled = [self.edge.pooled(per_cam[c]).half().float() for c in ecams]  # each (N, 1280)
+            z = torch.cat(pooled, dim=1)
         return [((tokens[i].numpy(), None if kp is None else kp[i].numpy()), None if z is None else z[i].numpy())
                 for i in range(n)]
 

@@ -71,7 +71,9 @@ def weights_path(variant: str) -> Path:
 
 
 class Conv2dSame(nn.Conv2d):
-    """nn.Conv2d with TensorFlow 'SAME' padding computed from the input size."""
+    """nn.Conv2d with TensorFlow 'SAME' padding computed from the input size.  Symmetric padding
+    (every stride-1 conv) is left to the convolution itself; only the asymmetric stride-2 case
+    pays for an explicit F.pad copy."""
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         ih, iw = x.shape[-2:]
@@ -79,9 +81,21 @@ class Conv2dSame(nn.Conv2d):
         sh, sw = self.stride
         pad_h = max((math.ceil(ih / sh) - 1) * sh + kh - ih, 0)
         pad_w = max((math.ceil(iw / sw) - 1) * sw + kw - iw, 0)
-        if pad_h or pad_w:
-            x = F.pad(x, [pad_w // 2, pad_w - pad_w // 2, pad_h // 2, pad_h - pad_h // 2])
+        if pad_h % 2 == 0 and pad_w % 2 == 0:
+            return F.conv2d(x, self.weight, self.bias, self.stride, (pad_h // 2, pad_w // 2), self.dilation,
+                            self.groups)
+        x = F.pad(x, [pad_w // 2, pad_w - pad_w // 2, pad_h // 2, pad_h - pad_h // 2])
         return F.conv2d(x, self.weight, self.bias, self.stride, 0, self.dilation, self.groups)
+
+
+def _fold_into(conv: nn.Conv2d, bn: nn.BatchNorm2d) -> None:
+    """Fold an eval-mode BatchNorm that follows `conv` into the conv's weight and a new bias."""
+    scale = bn.weight / torch.sqrt(bn.running_var + bn.eps)
+    bias = bn.bias - bn.running_mean * scale
+    if conv.bias is not None:
+        bias = bias + conv.bias * scale
+    conv.weight = nn.Parameter((conv.weight * scale.view(-1, 1, 1, 1)).contiguous(), requires_grad=False)
+    conv.bias = nn.Parameter(bias.contiguous(), requires_grad=False)
 
 
 class MBConvBlock(nn.Module):
@@ -100,11 +114,18 @@ class MBConvBlock(nn.Module):
         self._bn2 = nn.BatchNorm2d(out_ch, eps=BN_EPS)
         self.skip = stride == 1 and in_ch == out_ch
 
+    def fold_batchnorm(self) -> None:
+        """Inference only: fold every BatchNorm into the conv before it (see EfficientNetLite)."""
+        pairs = [("_expand_conv", "_bn0")] if self.has_expand else []
+        for conv, bn in pairs + [("_depthwise_conv", "_bn1"), ("_project_conv", "_bn2")]:
+            _fold_into(getattr(self, conv), getattr(self, bn))
+            setattr(self, bn, nn.Identity())
+
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         y = x
         if self.has_expand:
-            y = F.relu6(self._bn0(self._expand_conv(y)))
-        y = F.relu6(self._bn1(self._depthwise_conv(y)))
+            y = F.relu6(self._bn0(self._expand_conv(y)), inplace=True)
+        y = F.relu6(self._bn1(self._depthwise_conv(y)), inplace=True)
         y = self._bn2(self._project_conv(y))
         return y + x if self.skip else y
 
@@ -141,6 +162,29 @@ class EfficientNetLite(nn.Module):
         self.register_buffer("mean", torch.tensor(INPUT_MEAN_RGB).view(1, 3, 1, 1), persistent=False)
         self.register_buffer("std", torch.tensor(INPUT_STD_RGB).view(1, 3, 1, 1), persistent=False)
 
+    @property
+    def batchnorm_folded(self) -> bool:
+        return isinstance(self._bn0, nn.Identity)
+
+    @torch.no_grad()
+    def fold_batchnorm(self) -> EfficientNetLite:
+        """Fold every (eval-mode) BatchNorm into the convolution before it, in place; returns self.
+
+        The trunk is frozen everywhere it is used, so its BatchNorms are fixed affine maps; folding
+        them removes one BatchNorm pass per convolution (49 in Lite0), the edge step's largest
+        saving (`bench/bench_policy.py --vs-unfolded`; docs/training.md "Step latency").  Outputs
+        move by float32 rounding only (≈ 1e-5, below the fp16 rounding of the feature cache;
+        tested).  The module then no longer matches the shipped state_dict's keys: load, then fold."""
+        if self.batchnorm_folded:
+            return self
+        _fold_into(self._conv_stem, self._bn0)
+        self._bn0 = nn.Identity()
+        for block in self._blocks:
+            block.fold_batchnorm()
+        _fold_into(self._conv_head, self._bn1)
+        self._bn1 = nn.Identity()
+        return self
+
     def preprocess(self, images_uint8: torch.Tensor) -> torch.Tensor:
         """(N, H, W, 3) uint8 RGB → (N, 3, H, W) float normalised."""
         x = images_uint8.permute(0, 3, 1, 2).float()
@@ -148,14 +192,14 @@ class EfficientNetLite(nn.Module):
 
     def trunk(self, x: torch.Tensor) -> torch.Tensor:
         """Normalised images → last-stage feature map (N, C_trunk, H/32, W/32)."""
-        x = F.relu6(self._bn0(self._conv_stem(x)))
+        x = F.relu6(self._bn0(self._conv_stem(x)), inplace=True)
         for block in self._blocks:
             x = block(x)
         return x
 
     def head_map(self, trunk_map: torch.Tensor) -> torch.Tensor:
         """Last-stage map → 1280-channel head map (before pooling)."""
-        return F.relu6(self._bn1(self._conv_head(trunk_map)))
+        return F.relu6(self._bn1(self._conv_head(trunk_map)), inplace=True)
 
     def pooled(self, trunk_map: torch.Tensor) -> torch.Tensor:
         """Last-stage map → the 1280-d global-average-pooled embedding (the classifier input)."""
@@ -166,14 +210,17 @@ class EfficientNetLite(nn.Module):
         return self._fc(self.pooled(self.trunk(x)))
 
 
-def load_efficientnet_lite(variant: str = "lite0") -> EfficientNetLite:
-    """Build the module for `variant`, load its shipped weights strictly, freeze it, eval mode."""
+def load_efficientnet_lite(variant: str = "lite0", fold_batchnorm: bool = True) -> EfficientNetLite:
+    """Build the module for `variant`, load its shipped weights strictly, freeze it, eval mode, and
+    (default) fold its BatchNorms into the convolutions for inference (`EfficientNetLite.fold_batchnorm`)."""
     state = torch.load(weights_path(variant), map_location="cpu", weights_only=True)
     model = EfficientNetLite(state)
     model.load_state_dict(state, strict=True)
     model.eval()
     for p in model.parameters():
         p.requires_grad_(False)
+    if fold_batchnorm:
+        model.fold_batchnorm()
     logger.debug("loaded EfficientNet-%s (%d blocks)", variant, len(model._blocks))
     return model
 

@@ -72,3 +72,21 @@ def test_minilm_matches_transformers_reference() -> None:
     np.testing.assert_allclose(np.linalg.norm(emb, axis=1), 1.0, atol=1e-5)
     sims = emb @ emb.T
     assert sims[0, 1] > 0.6 > sims[0, 2]  # paraphrase closer than a different task
+
+
+@pytest.mark.parametrize("size", [128, 64])
+def test_folded_batchnorm_matches_the_unfolded_module(size: int) -> None:
+    """Inference folds every BatchNorm into its conv; outputs move by float rounding only."""
+    plain = load_efficientnet_lite("lite0", fold_batchnorm=False)
+    folded = load_efficientnet_lite("lite0")
+    assert folded.batchnorm_folded and not plain.batchnorm_folded
+    assert not any(isinstance(m, torch.nn.BatchNorm2d) for m in folded.modules())
+    assert sum(isinstance(m, torch.nn.BatchNorm2d) for m in plain.modules()) == 49
+    rng = np.random.default_rng(size)
+    imgs = np.concatenate([_grace_hopper(size)[None], rng.integers(0, 256, (2, size, size, 3), dtype=np.uint8)])
+    x = plain.preprocess(torch.from_numpy(imgs))
+    with torch.inference_mode():
+        t_plain, t_folded = plain.trunk(x), folded.trunk(x)
+        np.testing.assert_allclose(t_folded.numpy(), t_plain.numpy(), atol=1e-4)
+        np.testing.assert_allclose(folded(x).numpy(), plain(x).numpy(), atol=1e-4)
+    assert folded.fold_batchnorm() is folded  # idempotent
