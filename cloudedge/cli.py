@@ -14,8 +14,10 @@ from __future__ import annotations
 import argparse
 import importlib
 import logging
+import signal
 import sys
 from collections.abc import Sequence
+from types import FrameType
 
 logger = logging.getLogger(__name__)
 
@@ -60,6 +62,24 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+class Terminated(KeyboardInterrupt):
+    """Raised in the main thread by the first SIGTERM (see `terminate_as_interrupt`)."""
+
+
+def _on_sigterm(_signum: int, _frame: FrameType | None) -> None:
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)  # a second SIGTERM must not cut the cleanup short
+    raise Terminated()
+
+
+def terminate_as_interrupt() -> None:
+    """Make SIGTERM unwind the main thread like Ctrl-C, so every handler's `finally` runs: a command
+    that started child processes (`eval runtime`, `demo`, `eval sweep`) stops them instead of leaving
+    them orphaned, as Python's default SIGTERM action (exit at once) did.  Commands that install
+    their own handler (common.shutdown.stop_event_on_signals) replace this one."""
+    if signal.getsignal(signal.SIGTERM) is signal.SIG_DFL:
+        signal.signal(signal.SIGTERM, _on_sigterm)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
@@ -71,8 +91,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     if handler is None:
         parser.print_help()
         return 2
+    terminate_as_interrupt()
     try:
         return int(handler(args) or 0)
+    except Terminated:
+        return 128 + signal.SIGTERM
     except KeyboardInterrupt:
         return 130
 

@@ -20,3 +20,42 @@ def test_no_command_prints_help_and_fails() -> None:
     )
     assert proc.returncode == 2
     assert "usage: cloudedge" in proc.stdout
+
+
+_SIGTERM_CHILD = r"""
+import sys, time
+from pathlib import Path
+import cloudedge.cli as cli
+
+out = Path(sys.argv[1])
+
+def handler(_args):
+    try:
+        out.joinpath("ready").touch()
+        time.sleep(60)
+    finally:  # a command's cleanup (stopping its child processes, closing files)
+        out.joinpath("cleaned").touch()
+    return 0
+
+parser = cli.build_parser()
+parser.set_defaults(handler=handler)
+cli.build_parser = lambda: parser  # main() with this one fake command
+sys.exit(cli.main([]))
+"""
+
+
+def test_sigterm_runs_the_command_cleanup_and_exits_143(tmp_path) -> None:
+    import signal
+    import time
+
+    proc = subprocess.Popen([sys.executable, "-c", _SIGTERM_CHILD, str(tmp_path)])
+    try:
+        deadline = time.monotonic() + 60
+        while not (tmp_path / "ready").exists():
+            assert proc.poll() is None and time.monotonic() < deadline, "child did not start"
+            time.sleep(0.05)
+        proc.send_signal(signal.SIGTERM)
+        assert proc.wait(timeout=30) == 128 + signal.SIGTERM
+    finally:
+        proc.kill()
+    assert (tmp_path / "cleaned").exists()
