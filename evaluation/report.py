@@ -144,7 +144,8 @@ def ablation_markdown(summary: dict[str, Any], d_max: int = 10) -> str:
 
 
 def plot_all(summary: dict[str, Any], out_dir: Path, ablation_d_max: int = 10) -> list[Path]:
-    """fig3_success_vs_dmax.png, fig4_auc_retention.png, table2a_ablation.png (when ablations ran)."""
+    """fig3_success_vs_dmax.png (when some method has a curve: two or more d_max), fig4_auc_retention.png,
+    table2a_ablation.png (when ablations ran)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -178,10 +179,11 @@ def plot_all(summary: dict[str, Any], out_dir: Path, ablation_d_max: int = 10) -
     axes[0, 0].set_ylabel("success %")
     axes[0, 0].legend(fontsize=7)
     fig.tight_layout()
-    p = out_dir / "fig3_success_vs_dmax.png"
-    fig.savefig(p, dpi=90)
+    if any(len(summary["curves"][m]["d_max"]) > 1 for m in main):  # one point per method is no curve
+        p = out_dir / "fig3_success_vs_dmax.png"
+        fig.savefig(p, dpi=90)
+        paths.append(p)
     plt.close(fig)
-    paths.append(p)
 
     have = [m for m in main if "auc_norm_pct" in summary["curves"][m]]
     if have:

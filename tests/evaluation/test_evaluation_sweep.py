@@ -54,6 +54,11 @@ def test_interrupted_sweep_resumes_without_redoing_episodes(tiny_checkpoints, tm
     ce = [c for c in cells if c["method"] == "cloudedge"]
     assert {c["seeds"] for c in ce} == {2} and all(c["episodes"] == 2 for c in ce)
     assert "CloudEdge" in (tmp_path / "report" / "table1.md").read_text()
+    # one d_max only: no curve to draw, so no Figure 3
+    one = [r for r in records if r["d_max"] == records[0]["d_max"]]
+    rep1 = write_report(one, tmp_path / "report1")
+    assert not (tmp_path / "report1" / "fig3_success_vs_dmax.png").exists()
+    assert "fig3_success_vs_dmax.png" not in rep1["files"]
 
 
 def test_worker_processes_and_cli(tiny_checkpoints, tmp_path) -> None:
