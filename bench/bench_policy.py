@@ -111,7 +111,9 @@ def main(argv: list[str] | None = None) -> int:
         edge_stats = _time(lambda: edge.act(h16, av, wr, proprio), args.iters)
     head_stats = None
     if edge.encoder is not None:
-        z = torch.zeros(1, 1280 * len(edge.cfg.edge_cameras))
+        from policy.heads import edge_feature_dim
+
+        z = torch.zeros(1, edge_feature_dim(edge.cfg))
         ht = torch.from_numpy(h[:1])
 
         def head_only() -> None:
@@ -120,7 +122,7 @@ def main(argv: list[str] | None = None) -> int:
 
         head_stats = _time(head_only, args.iters)
     result = {"source": source, "head": edge.cfg.head, "edge_encoder": edge.cfg.edge_encoder,
-              "edge_cameras": list(edge.cfg.edge_cameras), "image_px": 128,
+              "edge_cameras": list(edge.cfg.edge_cameras), "edge_feature": edge.cfg.edge_feature, "image_px": 128,
               "edge_step": {"threads": args.threads, **edge_stats},
               "edge_head_only": head_stats and {"threads": args.threads, **head_stats},
               "edge_step_unfolded": unfolded_stats and {"threads": args.threads, **unfolded_stats},

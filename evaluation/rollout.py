@@ -24,6 +24,7 @@ import torch
 from evaluation.delay import DelaySampler, env_seed, episode_rng
 from evaluation.errors import EvalConfigError
 from evaluation.methods import MethodSpec
+from policy.inference import edge_embedding
 
 logger = logging.getLogger(__name__)
 
@@ -121,8 +122,7 @@ class PolicyRunner:
                 eimgs = np.stack([f[c] for c in own for f in frames])  # camera-major: (n_own·N, H, W, 3)
                 emaps = self.edge.trunk(_channels_last(self.edge.preprocess(torch.from_numpy(eimgs))))
                 per_cam.update({c: emaps[j * n:(j + 1) * n] for j, c in enumerate(own)})
-            pooled = [self.edge.pooled(per_cam[c]).half().float() for c in ecams]  # each (N, 1280)
-            z = torch.cat(pooled, dim=1)
+            z = torch.cat([edge_embedding(self.edge, per_cam[c], self.cfg.edge_feature) for c in ecams], dim=1)
         return [((tokens[i].numpy(), None if kp is None else kp[i].numpy()), None if z is None else z[i].numpy())
                 for i in range(n)]
 

@@ -9,7 +9,7 @@ import logging
 import sys
 from pathlib import Path
 
-from policy.config import CAMERAS
+from policy.config import CAMERAS, EDGE_FEATURES
 
 logger = logging.getLogger(__name__)
 
@@ -48,6 +48,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--edge-cameras", default=None, metavar="CAMS",
                    help=f"override the cameras the edge encoder v_psi sees each step, comma-separated from "
                         f"{','.join(CAMERAS)} (each costs one encoder pass per edge step)")
+    p.add_argument("--edge-feature", default=None, choices=EDGE_FEATURES,
+                   help="override what z_t keeps of each edge camera: the pooled 1280-d embedding (preset) or the "
+                        "flattened stride-32 trunk map (keeps where things are)")
     p.add_argument("--threads", type=int, default=1,
                    help="torch CPU threads (default 1: on this shared 2-core box 1 thread ran 2.5-3.5x "
                         "faster per step than 2 under load)")
@@ -139,6 +142,8 @@ def _train(args: argparse.Namespace) -> int:
     model_overrides = {k: tuple(c.strip() for c in v.split(",") if c.strip())
                        for k, v in (("backbone_cameras", args.backbone_cameras),
                                     ("edge_cameras", args.edge_cameras)) if v is not None}
+    if args.edge_feature is not None:
+        model_overrides["edge_feature"] = args.edge_feature
     cfgs = []
     try:
         for i, name in enumerate(names):

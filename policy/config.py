@@ -27,6 +27,9 @@ from policy.errors import ConfigError
 CAMERAS: tuple[str, ...] = ("agentview", "wrist")
 ENCODERS: tuple[str, ...] = ("lite0", "lite1", "lite2")
 HEADS: tuple[str, ...] = ("single", "vision")
+# what z_t keeps of each edge camera's encoder output: the pooled 1280-d head embedding, or the
+# stride-32 trunk map flattened (Lite0 at 128²: 4×4×320 = 5120-d; keeps where things are)
+EDGE_FEATURES: tuple[str, ...] = ("pooled", "map")
 STAGES: tuple[str, ...] = ("single", "dualpath")
 LOSS_PATHS: tuple[str, ...] = ("both", "fresh", "stale")
 
@@ -58,6 +61,7 @@ class ModelConfig:
     head: str = "single"  # "single": L1 regression head on h; "vision": Vision-Augmented Action Head
     edge_encoder: str = "lite0"  # frozen edge encoder v_psi for the vision head; "none" = no current vision
     edge_cameras: tuple[str, ...] = ("agentview",)  # cameras v_psi encodes each edge step (z_t = concat of pooled)
+    edge_feature: str = "pooled"  # z_t per edge camera: "pooled" embedding or the flattened trunk "map" (EDGE_FEATURES)
     edge_proprio: bool = False  # also feed current proprio to the vision head (off: paper-faithful)
     head_hidden: int = 256  # residual-MLP width of either head
     head_blocks: int = 2  # residual blocks in the head MLP
@@ -86,6 +90,7 @@ class ModelConfig:
         _check_choice("image_trunk", self.image_trunk, ENCODERS)
         _check_choice("head", self.head, HEADS)
         _check_choice("edge_encoder", self.edge_encoder, ENCODERS + ("none",))
+        _check_choice("edge_feature", self.edge_feature, EDGE_FEATURES)
         if self.d_model % self.n_heads:
             raise ConfigError(f"d_model={self.d_model} must be divisible by n_heads={self.n_heads}")
         if not self.backbone_cameras:
@@ -152,7 +157,10 @@ class TrainConfig:
 
 
 _SINGLE = ModelConfig(head="single")
-_CLOUDEDGE = ModelConfig(head="vision", edge_encoder="lite0", lora_rank=8)
+# The edge head sees the current agentview *and* wrist image (z_t 2560-d): the close-up view is what
+# moved closed-loop success (docs/training.md "The wrist camera in z_t"), and with the BatchNorm-folded
+# encoder both passes fit the 15 ms edge budget.
+_CLOUDEDGE = ModelConfig(head="vision", edge_encoder="lite0", lora_rank=8, edge_cameras=("agentview", "wrist"))
 _SPATIAL = 32  # keypoints of the *_spatial presets
 
 PRESETS: dict[str, TrainConfig] = {

@@ -98,18 +98,26 @@ class FeatureCache:
         """(B, n_cam·P, C) float32 backbone image tokens of the given frames."""
         return np.concatenate([self.tokens[f"{variant}/{c}"][frames] for c in cameras], axis=1).astype(np.float32)
 
-    def edge_features(self, variant: str, cameras: Sequence[str], frames: np.ndarray) -> np.ndarray:
-        """(B, n_cam·1280) float32 z_t of the given frames."""
+    def edge_features(self, variant: str, cameras: Sequence[str], frames: np.ndarray,
+                      feature: str = "pooled") -> np.ndarray:
+        """(B, n_cam·1280) float32 z_t of the given frames; `feature` "map": each camera's trunk
+        tokens flattened, (B, n_cam·P·C) (ModelConfig.edge_feature)."""
+        if feature == "map":
+            return np.concatenate([self.tokens[f"{variant}/{c}"][frames].reshape(len(frames), -1) for c in cameras],
+                                  axis=1).astype(np.float32)
         return np.concatenate([self.pooled[f"{variant}/{c}"][frames] for c in cameras], axis=1).astype(np.float32)
 
 
 def build_cache(d: DemoArraysLike, token_variants: Sequence[str], pooled_variants: Sequence[str],
                 cameras: Sequence[str] = ("agentview", "wrist"), root: Path | None = None,
-                progress: bool = True, batch_size: int = 16) -> FeatureCache:
+                progress: bool = True, batch_size: int = 16,
+                token_cameras: Sequence[str] | None = None) -> FeatureCache:
     """Load, or compute and store, the frozen features this demo set and these variants need.
 
     Entries are per episode (`<root>/<variant>_<camera>/<episode key>.npz`), so a growing demo set
-    only encodes its new episodes."""
+    only encodes its new episodes.  Every entry stores both outputs; `token_cameras` (default: all
+    `cameras`) limits which cameras' tokens are loaded into memory — an edge-only camera needs just
+    its pooled embedding (the wrist tokens of 76.5k frames would be 0.8 GB)."""
     import torch
     from tqdm import tqdm
 
@@ -143,10 +151,10 @@ def build_cache(d: DemoArraysLike, token_variants: Sequence[str], pooled_variant
             for k in keys:
                 with np.load(folder / f"{k}.npz", allow_pickle=False) as z:
                     pool_parts.append(z["pooled"])
-                    if variant in token_variants:
+                    if variant in token_variants and (token_cameras is None or cam in token_cameras):
                         tok_parts.append(z["tokens"])
             pooled[key] = np.concatenate(pool_parts)
-            if variant in token_variants:
+            if tok_parts:
                 tokens[key] = np.concatenate(tok_parts)
     from policy.minilm import SentenceEncoder
 

@@ -6,6 +6,7 @@ from __future__ import annotations
 import torch
 from torch import nn
 
+from policy.backbone import TRUNK_CHANNELS, tokens_per_camera
 from policy.config import ModelConfig
 from policy.efficientnet_lite import HEAD_CHANNELS
 
@@ -43,8 +44,13 @@ class L1RegressionHead(nn.Module):
 
 
 def edge_feature_dim(cfg: ModelConfig) -> int:
-    """Width of z_t: the pooled 1280-d EfficientNet-Lite embedding of each edge camera, concatenated."""
-    return HEAD_CHANNELS * len(cfg.edge_cameras) if cfg.uses_edge_vision else 0
+    """Width of z_t: per edge camera the pooled 1280-d EfficientNet-Lite embedding, or (edge_feature
+    "map") its flattened stride-32 trunk map, concatenated over the cameras."""
+    if not cfg.uses_edge_vision:
+        return 0
+    if cfg.edge_feature == "map":
+        return TRUNK_CHANNELS[cfg.edge_encoder] * tokens_per_camera(cfg) * len(cfg.edge_cameras)
+    return HEAD_CHANNELS * len(cfg.edge_cameras)
 
 
 class VisionAugmentedHead(nn.Module):

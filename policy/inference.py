@@ -24,6 +24,7 @@ import torch
 
 from policy.checkpoint import load_checkpoint
 from policy.config import ModelConfig
+from policy.efficientnet_lite import EfficientNetLite
 from policy.errors import ConfigError
 from policy.model import PolicyModel
 
@@ -107,6 +108,14 @@ class TokenCloudBackbone:
         return h.numpy().astype(np.float32)
 
 
+def edge_embedding(encoder: EfficientNetLite, trunk_maps: torch.Tensor, feature: str) -> torch.Tensor:
+    """z_t rows of (N, C, h, w) trunk maps, fp16-rounded as in the training cache: the pooled
+    1280-d embedding, or (feature "map") the map's (h·w, C) tokens flattened."""
+    if feature == "map":
+        return trunk_maps.flatten(2).transpose(1, 2).half().float().reshape(len(trunk_maps), -1)
+    return encoder.pooled(trunk_maps).half().float()
+
+
 class EdgePolicy:
     """Edge side: v_ψ on the current image(s) + g_φ(h, z_t) → denormalised (T, 7) action chunk."""
 
@@ -154,8 +163,7 @@ class EdgePolicy:
                 _check_image(cam, images[cam], self.cfg.image_size_px, batched=False)
                 batch.append(images[cam])
             x = self.encoder.preprocess(torch.from_numpy(np.ascontiguousarray(np.stack(batch))))
-            pooled = self.encoder.pooled(self.encoder.trunk(x)).half().float()  # fp16 as in the training cache
-            z = pooled.reshape(1, -1)
+            z = edge_embedding(self.encoder, self.encoder.trunk(x), self.cfg.edge_feature).reshape(1, -1)
         p = None
         if self.cfg.edge_proprio:
             p = self.model.normalize_proprio(torch.from_numpy(np.asarray(proprio, np.float32))[None])

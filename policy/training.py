@@ -100,12 +100,16 @@ def prepare_data(demos: DemoArraysLike, model_cfgs: list[ModelConfig], holdout_e
     demos ≈ 7.5 GB); a caller that then drops its own reference frees them, so two trainings fit
     side by side."""
     index = EpisodeIndex.from_arrays(demos.episode, demos.step)
-    token_variants = sorted({m.image_trunk for m in model_cfgs})
+    token_variants = sorted({m.image_trunk for m in model_cfgs}
+                            | {m.edge_encoder for m in model_cfgs if m.uses_edge_vision and m.edge_feature == "map"})
     pooled_variants = sorted({m.edge_encoder for m in model_cfgs if m.uses_edge_vision})
     cameras = sorted({c for m in model_cfgs for c in m.backbone_cameras}
                      | {c for m in model_cfgs if m.uses_edge_vision for c in m.edge_cameras})
     cache = build_cache(demos, token_variants, pooled_variants, cameras=cameras, root=cache_root,
-                        progress=progress)
+                        progress=progress,
+                        token_cameras=sorted({c for m in model_cfgs for c in m.backbone_cameras}
+                                             | {c for m in model_cfgs if m.uses_edge_vision and m.edge_feature == "map"
+                                                for c in m.edge_cameras}))
     n_ep = len(index.start)
     held = holdout_episodes(list(demos.task_id)[:n_ep], [int(s) for s in demos.seed][:n_ep], holdout_every)
     train_frames = np.flatnonzero(~held[index.episode])
@@ -151,7 +155,7 @@ def make_batch(data: TrainData, cfg: ModelConfig, frames: np.ndarray, stale_fram
         return torch.from_numpy(np.stack([getattr(d, c)[f] for c in cfg.backbone_cameras], axis=1))
 
     chunk = data.index.chunk_indices(frames, cfg.chunk_len)
-    z = (torch.from_numpy(data.cache.edge_features(cfg.edge_encoder, cfg.edge_cameras, frames))
+    z = (torch.from_numpy(data.cache.edge_features(cfg.edge_encoder, cfg.edge_cameras, frames, cfg.edge_feature))
          if cfg.uses_edge_vision else None)
     return Batch(
         tokens=tok(frames),

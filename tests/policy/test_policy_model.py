@@ -10,6 +10,7 @@ import torch
 
 from policy.config import ModelConfig, TrainConfig, preset
 from policy.errors import ConfigError
+from policy.heads import edge_feature_dim
 from policy.model import PolicyModel
 from policy.training import Batch, dual_path_loss, forward_losses, lambda_at, trainable_parameters
 
@@ -28,12 +29,15 @@ def _inputs(cfg: ModelConfig, b: int = B) -> tuple[torch.Tensor, torch.Tensor, t
     ModelConfig(head="vision", lora_rank=4),
     ModelConfig(head="vision", edge_encoder="none", lora_rank=4),
     ModelConfig(head="vision", edge_proprio=True, edge_cameras=("agentview", "wrist")),
+    ModelConfig(head="vision", edge_cameras=("agentview", "wrist"), edge_feature="map"),
 ])
 def test_shapes_of_h_and_heads(cfg: ModelConfig) -> None:
     model = PolicyModel(cfg)
     h = model.encode(*_inputs(cfg))
     assert h.shape == (B, 56, cfg.d_model)
-    z = torch.rand(B, 1280 * len(cfg.edge_cameras)) if cfg.uses_edge_vision else None
+    dz = (1280 if cfg.edge_feature == "pooled" else 16 * 320) * len(cfg.edge_cameras)
+    assert edge_feature_dim(cfg) == (dz if cfg.uses_edge_vision else 0)
+    z = torch.rand(B, dz) if cfg.uses_edge_vision else None
     a = model.act(h, z, torch.randn(B, 8))
     assert a.shape == (B, 8, 7)
 
@@ -115,6 +119,8 @@ def test_config_validation_names_the_field() -> None:
         ModelConfig(head="bogus")
     with pytest.raises(ConfigError, match="edge_encoder"):
         ModelConfig(edge_encoder="resnet")
+    with pytest.raises(ConfigError, match="edge_feature.*pooled"):
+        ModelConfig(edge_feature="mean")
     with pytest.raises(ConfigError, match="lambda_max"):
         TrainConfig(name="x", stage="single", lambda_max=1.5)
     with pytest.raises(ConfigError, match="config 'nope' unknown"):

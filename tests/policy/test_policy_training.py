@@ -39,9 +39,19 @@ def test_cache_holds_frozen_outputs(data, synthetic_demos) -> None:
     n = len(synthetic_demos.actions)
     assert data.cache.tokens["lite0/agentview"].shape == (n, 16, 320)
     assert data.cache.pooled["lite0/agentview"].shape == (n, 1280)
-    assert "lite0/wrist" not in data.cache.tokens  # only the cameras the configs use are encoded
+    # the wrist is an edge camera of the cloudedge preset: its pooled z_t is loaded, its tokens
+    # (only a backbone camera needs them) are not
+    assert data.cache.pooled["lite0/wrist"].shape == (n, 1280)
+    assert "lite0/wrist" not in data.cache.tokens
     assert data.cache.lang.shape == (6, 384)
     assert data.heldout_episode.sum() == 2  # one per task at holdout_every=3
+
+
+def test_cache_encodes_only_the_cameras_a_config_reads(synthetic_demos, tmp_path) -> None:
+    data = prepare_data(synthetic_demos, [preset("single_path").model], holdout_every=3, cache_root=tmp_path,
+                        progress=False)
+    assert set(data.cache.pooled) == set(data.cache.tokens) == {"lite0/agentview"}
+    assert not (tmp_path / "lite0_wrist").exists()
 
 
 def test_train_two_steps_then_resume_equals_straight_run(data, tmp_path) -> None:
@@ -88,7 +98,7 @@ def test_stage2_dual_path_round_trip_gives_identical_actions(data, stage1, tmp_p
     # identical to the in-memory trained model on the same inputs
     with torch.inference_mode():
         ref = trained.denormalize_actions(trained.act(torch.from_numpy(h[:1]),
-                                                      torch.from_numpy(data.cache.edge_features("lite0", ("agentview",), i[:1])),
+                                                      torch.from_numpy(data.cache.edge_features("lite0", cfg.model.edge_cameras, i[:1])),
                                                       None))[0].numpy()
     np.testing.assert_allclose(a1, ref, atol=1e-5)
     with pytest.raises(ConfigError, match="act_single"):
