@@ -62,7 +62,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--backbone-threads", type=int, default=2, help="torch threads for the backbone step")
     ap.add_argument("--iters", type=int, default=300, help="timed iterations per measurement")
     ap.add_argument("--vs-unfolded", action="store_true",
-                    help="also time the edge step with an unfolded-BatchNorm encoder, interleaved, and report the ratio")
+                    help="also time the edge step with an unfolded-BatchNorm encoder, interleaved, "
+                         "and report the ratio")
     ap.add_argument("--json", action="store_true", help="machine-readable output")
     args = ap.parse_args(argv)
 
@@ -137,8 +138,8 @@ def main(argv: list[str] | None = None) -> int:
               f"{list(edge.cfg.edge_cameras)}, {args.threads} thread) p50 {e['p50_ms']} ms p95 {e['p95_ms']} ms "
               f"p99 {e['p99_ms']} ms")
         if unfolded_stats:
-            print(f"  unfolded BatchNorm (interleaved) p50 {unfolded_stats['p50_ms']} ms p95 {unfolded_stats['p95_ms']} ms "
-                  f"→ folded is {result['unfolded_over_folded_p50']}× faster at p50")
+            print(f"  unfolded BatchNorm (interleaved) p50 {unfolded_stats['p50_ms']} ms "
+                  f"p95 {unfolded_stats['p95_ms']} ms → folded is {result['unfolded_over_folded_p50']}× faster at p50")
         if head_stats:
             print(f"  head only p50 {head_stats['p50_ms']} ms p95 {head_stats['p95_ms']} ms")
         print(f"  backbone step ({args.backbone_threads} threads) p50 {b['p50_ms']} ms p95 {b['p95_ms']} ms")

@@ -97,9 +97,8 @@ def test_stage2_dual_path_round_trip_gives_identical_actions(data, stage1, tmp_p
     np.testing.assert_array_equal(a1, a2)
     # identical to the in-memory trained model on the same inputs
     with torch.inference_mode():
-        ref = trained.denormalize_actions(trained.act(torch.from_numpy(h[:1]),
-                                                      torch.from_numpy(data.cache.edge_features("lite0", cfg.model.edge_cameras, i[:1])),
-                                                      None))[0].numpy()
+        z = torch.from_numpy(data.cache.edge_features("lite0", cfg.model.edge_cameras, i[:1]))
+        ref = trained.denormalize_actions(trained.act(torch.from_numpy(h[:1]), z, None))[0].numpy()
     np.testing.assert_allclose(a1, ref, atol=1e-5)
     with pytest.raises(ConfigError, match="act_single"):
         edge.act_single(h[0])
