@@ -158,16 +158,17 @@ def plot_all(summary: dict[str, Any], out_dir: Path, ablation_d_max: int = 10) -
     fig, axes = plt.subplots(1, 1 + len(suites), figsize=(4 * (1 + len(suites)), 3.4), sharey=True, squeeze=False)
     for m in main:
         c = summary["curves"][m]
-        axes[0, 0].plot(c["d_max"], c["success_pct"], marker="o", label=LABELS.get(m, m))
+        (macro,) = axes[0, 0].plot(c["d_max"], c["success_pct"], marker="o", label=LABELS.get(m, m))
+        colour = macro.get_color()  # the same colour for the method in every panel
         for ax, s in zip(axes[0, 1:], suites):
             cs = sorted((x for x in summary["cells"] if x["method"] == m and x["suite"] == s), key=lambda x: x["d_max"])
             if not cs:
                 continue
             y = np.array([x["success_pct"] for x in cs])
-            ax.plot([x["d_max"] for x in cs], y, marker="o")
+            ax.plot([x["d_max"] for x in cs], y, marker="o", color=colour)
             sd = np.array([x["success_std_pct"] or 0.0 for x in cs])
-            if sd.any():
-                ax.fill_between([x["d_max"] for x in cs], y - sd, y + sd, alpha=0.2)
+            if sd.any():  # ± std across evaluation seeds
+                ax.fill_between([x["d_max"] for x in cs], y - sd, y + sd, color=colour, alpha=0.2)
     axes[0, 0].set_title("macro average (Fig. 3)")
     for ax, s in zip(axes[0, 1:], suites):
         ax.set_title(s)
