@@ -60,7 +60,7 @@ class ModelConfig:
     mlp_ratio: int = 4  # transformer MLP width / d_model
     head: str = "single"  # "single": L1 regression head on h; "vision": Vision-Augmented Action Head
     edge_encoder: str = "lite0"  # frozen edge encoder v_psi for the vision head; "none" = no current vision
-    edge_cameras: tuple[str, ...] = ("agentview",)  # cameras v_psi encodes each edge step (z_t = concat of pooled)
+    edge_cameras: tuple[str, ...] = ("agentview",)  # cameras v_psi encodes each edge step (z_t: concat over them)
     edge_feature: str = "pooled"  # z_t per edge camera: "pooled" embedding or the flattened trunk "map" (EDGE_FEATURES)
     edge_proprio: bool = False  # also feed current proprio to the vision head (off: paper-faithful)
     head_hidden: int = 256  # residual-MLP width of either head
