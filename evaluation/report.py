@@ -143,17 +143,8 @@ def ablation_markdown(summary: dict[str, Any], d_max: int = 10) -> str:
     return "\n".join(lines)
 
 
-def plot_all(summary: dict[str, Any], out_dir: Path, ablation_d_max: int = 10) -> list[Path]:
-    """fig3_success_vs_dmax.png (when some method has a curve: two or more d_max), fig4_auc_retention.png,
-    table2a_ablation.png (when ablations ran)."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    out_dir.mkdir(parents=True, exist_ok=True)
-    paths = []
-    main = [m for m in summary["methods"] if not m.startswith("ablate_")]
+def _plot_curves(summary: dict[str, Any], main: list[str], out_dir: Path, plt: Any) -> Path:
+    """Figure 3: success vs d_max, the macro average and one panel per suite."""
     suites = _order({c["suite"] for c in summary["cells"] if c["method"] in main}, SUITE_ORDER)
     fig, axes = plt.subplots(1, 1 + len(suites), figsize=(4 * (1 + len(suites)), 3.4), sharey=True, squeeze=False)
     for m in main:
@@ -180,11 +171,25 @@ def plot_all(summary: dict[str, Any], out_dir: Path, ablation_d_max: int = 10) -
     axes[0, 0].set_ylabel("success %")
     axes[0, 0].legend(fontsize=7)
     fig.tight_layout()
-    if any(len(summary["curves"][m]["d_max"]) > 1 for m in main):  # one point per method is no curve
-        p = out_dir / "fig3_success_vs_dmax.png"
-        fig.savefig(p, dpi=90)
-        paths.append(p)
+    p = out_dir / "fig3_success_vs_dmax.png"
+    fig.savefig(p, dpi=90)
     plt.close(fig)
+    return p
+
+
+def plot_all(summary: dict[str, Any], out_dir: Path, ablation_d_max: int = 10) -> list[Path]:
+    """fig3_success_vs_dmax.png (when some method has a curve: two or more d_max), fig4_auc_retention.png,
+    table2a_ablation.png (when ablations ran)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    out_dir.mkdir(parents=True, exist_ok=True)
+    paths = []
+    main = [m for m in summary["methods"] if not m.startswith("ablate_")]
+    if any(len(summary["curves"][m]["d_max"]) > 1 for m in main):  # one point per method is no curve
+        paths.append(_plot_curves(summary, main, out_dir, plt))
 
     have = [m for m in main if "auc_norm_pct" in summary["curves"][m]]
     if have:

@@ -24,6 +24,7 @@ import torch
 from evaluation.delay import DelaySampler, env_seed, episode_rng
 from evaluation.errors import EvalConfigError
 from evaluation.methods import MethodSpec
+from policy.efficientnet_lite import trunk_tokens
 from policy.inference import edge_embedding
 
 logger = logging.getLogger(__name__)
@@ -108,7 +109,7 @@ class PolicyRunner:
         imgs = np.stack([f[c] for f in frames for c in cams])  # (N·n_cam, H, W, 3)
         maps = self.trunk.trunk(_channels_last(self.trunk.preprocess(torch.from_numpy(imgs))))
         n, nc = len(frames), len(cams)
-        tokens = maps.flatten(2).transpose(1, 2).half().float().reshape(n, nc * maps.shape[2] * maps.shape[3], -1)
+        tokens = trunk_tokens(maps).float().reshape(n, nc * maps.shape[2] * maps.shape[3], -1)
         kp = self.model.keypoints(torch.from_numpy(imgs).reshape(n, nc, *imgs.shape[1:]))
         z = None
         if self.edge is not None:

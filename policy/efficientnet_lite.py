@@ -225,6 +225,12 @@ def load_efficientnet_lite(variant: str = "lite0", fold_batchnorm: bool = True) 
     return model
 
 
+def trunk_tokens(trunk_map: torch.Tensor) -> torch.Tensor:
+    """(N, C, h, w) trunk map → (N, h·w, C) tokens, fp16: the layout and rounding of the feature
+    cache, which every consumer of live images (cloud backbone, edge z_t, evaluator) reproduces."""
+    return trunk_map.flatten(2).transpose(1, 2).half()
+
+
 @torch.inference_mode()
 def encode_images(model: EfficientNetLite, images_uint8: np.ndarray, batch_size: int = 16
                   ) -> tuple[np.ndarray, np.ndarray]:
@@ -239,5 +245,5 @@ def encode_images(model: EfficientNetLite, images_uint8: np.ndarray, batch_size:
         x = x.contiguous(memory_format=torch.channels_last)
         t = model.trunk(x)
         pooled.append(model.pooled(t).half().numpy())
-        tokens.append(t.flatten(2).transpose(1, 2).half().numpy())
+        tokens.append(trunk_tokens(t).numpy())
     return np.concatenate(tokens), np.concatenate(pooled)

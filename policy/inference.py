@@ -24,7 +24,7 @@ import torch
 
 from policy.checkpoint import load_checkpoint
 from policy.config import ModelConfig
-from policy.efficientnet_lite import EfficientNetLite
+from policy.efficientnet_lite import EfficientNetLite, trunk_tokens
 from policy.errors import ConfigError
 from policy.model import PolicyModel
 
@@ -100,7 +100,7 @@ class TokenCloudBackbone:
             if len(img) != b:
                 raise ConfigError(f"frames[{cam!r}]: batch {len(img)} != {b} instructions")
             t = self.trunk.trunk(self.trunk.preprocess(torch.from_numpy(img)))
-            tokens.append(t.flatten(2).transpose(1, 2).half().float())  # fp16 round trip as in the training cache
+            tokens.append(trunk_tokens(t).float())  # fp16 round trip as in the training cache
             raw.append(torch.from_numpy(img))
         p = self.model.normalize_proprio(torch.from_numpy(proprio))
         kp = self.model.keypoints(torch.stack(raw, dim=1)) if self.cfg.spatial_keypoints else None
@@ -112,7 +112,7 @@ def edge_embedding(encoder: EfficientNetLite, trunk_maps: torch.Tensor, feature:
     """z_t rows of (N, C, h, w) trunk maps, fp16-rounded as in the training cache: the pooled
     1280-d embedding, or (feature "map") the map's (h·w, C) tokens flattened."""
     if feature == "map":
-        return trunk_maps.flatten(2).transpose(1, 2).half().float().reshape(len(trunk_maps), -1)
+        return trunk_tokens(trunk_maps).float().reshape(len(trunk_maps), -1)
     return encoder.pooled(trunk_maps).half().float()
 
 

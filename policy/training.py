@@ -100,16 +100,14 @@ def prepare_data(demos: DemoArraysLike, model_cfgs: list[ModelConfig], holdout_e
     demos ≈ 7.5 GB); a caller that then drops its own reference frees them, so two trainings fit
     side by side."""
     index = EpisodeIndex.from_arrays(demos.episode, demos.step)
-    token_variants = sorted({m.image_trunk for m in model_cfgs}
-                            | {m.edge_encoder for m in model_cfgs if m.uses_edge_vision and m.edge_feature == "map"})
+    edge_map_cfgs = [m for m in model_cfgs if m.uses_edge_vision and m.edge_feature == "map"]  # z_t from tokens
+    token_variants = sorted({m.image_trunk for m in model_cfgs} | {m.edge_encoder for m in edge_map_cfgs})
     pooled_variants = sorted({m.edge_encoder for m in model_cfgs if m.uses_edge_vision})
     cameras = sorted({c for m in model_cfgs for c in m.backbone_cameras}
                      | {c for m in model_cfgs if m.uses_edge_vision for c in m.edge_cameras})
     cache = build_cache(demos, token_variants, pooled_variants, cameras=cameras, root=cache_root,
-                        progress=progress,
-                        token_cameras=sorted({c for m in model_cfgs for c in m.backbone_cameras}
-                                             | {c for m in model_cfgs if m.uses_edge_vision and m.edge_feature == "map"
-                                                for c in m.edge_cameras}))
+                        progress=progress, token_cameras=sorted({c for m in model_cfgs for c in m.backbone_cameras}
+                                                                | {c for m in edge_map_cfgs for c in m.edge_cameras}))
     n_ep = len(index.start)
     held = holdout_episodes(list(demos.task_id)[:n_ep], [int(s) for s in demos.seed][:n_ep], holdout_every)
     train_frames = np.flatnonzero(~held[index.episode])
