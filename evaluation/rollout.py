@@ -5,15 +5,16 @@ instruction embeddings.  `run_episodes` steps up to `n_envs` episodes in lock-st
 batches every frozen-trunk pass and every backbone/head pass across the episodes.
 
 Per episode a `FrameHistory` keeps the last d_max + 1 observations and, computed lazily and at most
-once per frame, the frame's trunk tokens / edge embedding and (for backbone_proprio="frame") its
-cloud feature h.  h_{t−k} is then a lookup: what a cloud that received o_{t−k} would have sent.
+once per frame, the frame's camera images (`CameraFrame`: only frames some query reads are ever
+rendered), trunk tokens / edge embedding and (for backbone_proprio="frame") its cloud feature h.
+h_{t−k} is then a lookup: what a cloud that received o_{t−k} would have sent.
 """
 
 from __future__ import annotations
 
 import logging
 import time
-from collections.abc import Callable, Iterable, Iterator, Sequence
+from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -89,7 +90,7 @@ class PolicyRunner:
             self.edge = (self.trunk if self.cfg.edge_encoder == self.cfg.image_trunk
                          else load_efficientnet_lite(self.cfg.edge_encoder).to(memory_format=torch.channels_last))
         cams = list(self.cfg.backbone_cameras) + (list(self.cfg.edge_cameras) if self.cfg.uses_edge_vision else [])
-        self.cameras: tuple[str, ...] = tuple(dict.fromkeys(cams))  # what the env must render
+        self.cameras: tuple[str, ...] = tuple(dict.fromkeys(cams))  # the cameras the policy reads
         self._sentences = SentenceEncoder()
         self._lang: dict[str, torch.Tensor] = {}
 
@@ -100,7 +101,7 @@ class PolicyRunner:
         return self._lang[instruction]
 
     @torch.inference_mode()
-    def frame_features(self, frames: Sequence[dict[str, np.ndarray]]
+    def frame_features(self, frames: Sequence[Mapping[str, np.ndarray]]
                        ) -> list[tuple[tuple[np.ndarray, np.ndarray | None], np.ndarray | None]]:
         """Per frame: ((backbone image tokens (n_cam·P, C) float32, spatial keypoints (n_cam·K, 2) or
         None), z = edge embedding or None).  Same arithmetic as policy.inference (fp16 round trip as
@@ -155,11 +156,11 @@ class FrameHistory:
 
     def __init__(self, d_max: int) -> None:
         self.d_max = d_max
-        self.obs: dict[int, dict[str, np.ndarray]] = {}
+        self.obs: dict[int, Mapping[str, np.ndarray]] = {}
         self.feats: dict[int, tuple[tuple[np.ndarray, np.ndarray | None], np.ndarray | None]] = {}
         self.h: dict[int, np.ndarray] = {}
 
-    def push(self, t: int, obs: dict[str, np.ndarray]) -> None:
+    def push(self, t: int, obs: Mapping[str, np.ndarray]) -> None:
         self.obs[t] = obs
         oldest = t - self.d_max
         for store in (self.obs, self.feats, self.h):
@@ -184,24 +185,69 @@ class _Slot:
     trace: list[dict[str, Any]] | None = None
 
 
-class CameraEnv:
-    """A FrankaEnv built without its own renderer plus a renderer for just the cameras a policy
-    reads (rendering is most of a step's cost; our default models see only the agentview).
-    reset/step return the env's observation with those camera images added."""
+CAMERAS: dict[str, str] = {"agentview": "agentview", "wrist": "wrist"}  # observation key → MuJoCo camera
 
-    def __init__(self, task: str, cameras: tuple[str, ...]) -> None:
+
+class CameraFrame(Mapping[str, np.ndarray]):
+    """One observation of a CameraEnv: "proprio" at once, each camera image rendered on first access
+    from a copy of the simulation state taken at that step, so it is the image an eager render would
+    have given, bit for bit (tested).  Most frames of a delayed rollout are never looked at: a chunk
+    policy reads one frame in eight, a re-planning one about two in three at d_max > 0, and rendering
+    is the largest cost of a step on a software rasteriser.  The state copy goes back to its env's
+    free list when the frame is dropped."""
+
+    def __init__(self, env: "CameraEnv", proprio: np.ndarray, state: Any) -> None:
+        self._env = env
+        self._state = state
+        self._proprio = proprio
+        self._images: dict[str, np.ndarray] = {}
+
+    def __getitem__(self, key: str) -> np.ndarray:
+        if key == "proprio":
+            return self._proprio
+        image = self._images.get(key)
+        if image is None:
+            if key not in CAMERAS:
+                raise KeyError(key)
+            image = self._images[key] = self._env.render(self._state, key)
+        return image
+
+    def __iter__(self) -> Iterator[str]:
+        yield "proprio"
+        yield from CAMERAS
+
+    def __len__(self) -> int:
+        return 1 + len(CAMERAS)
+
+    @property
+    def rendered(self) -> tuple[str, ...]:
+        """The cameras rendered so far."""
+        return tuple(self._images)
+
+    def freeze(self) -> dict[str, np.ndarray]:
+        """A plain dict of proprio and the images rendered so far (outlives the env)."""
+        return {"proprio": self._proprio, **self._images}
+
+    def __del__(self) -> None:
+        self._env.recycle(self._state)
+
+
+class CameraEnv:
+    """A FrankaEnv built without its own renderer, plus one renderer that draws a camera only when
+    an observation's image is first read (`CameraFrame`).  reset/step return CameraFrames."""
+
+    def __init__(self, task: str) -> None:
         from sim.env import EnvConfig, FrankaEnv
         from sim.mujoco_gl import load_mujoco
         from sim.scene import AGENTVIEW_CAMERA, WRIST_CAMERA
 
-        names = {"agentview": AGENTVIEW_CAMERA, "wrist": WRIST_CAMERA}
-        for c in cameras:
-            if c not in names:
-                raise EvalConfigError(f"camera {c!r} unknown; valid: {sorted(names)}")
+        self._mujoco = load_mujoco()
+        self._camera_names = {"agentview": AGENTVIEW_CAMERA, "wrist": WRIST_CAMERA}
         self.env = FrankaEnv(task, EnvConfig(render=False))
         size = self.env.config.image_size_px
-        self._renderer = load_mujoco().Renderer(self.env.model, size, size)
-        self._cameras = [(c, names[c]) for c in cameras]
+        self._renderer = self._mujoco.Renderer(self.env.model, size, size)
+        self._free: list[Any] = []  # MjData copies no frame holds any more
+        self.renders = 0  # camera images drawn (for tests and profiling)
 
     @property
     def instruction(self) -> str:
@@ -211,48 +257,60 @@ class CameraEnv:
     def max_steps(self) -> int:
         return self.env.max_steps
 
-    def _render(self, obs: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
-        for key, cam in self._cameras:
-            self._renderer.update_scene(self.env.data, camera=cam)
-            obs[key] = self._renderer.render().copy()
-        return obs
+    def _frame(self, obs: dict[str, np.ndarray]) -> CameraFrame:
+        state = self._free.pop() if self._free else self._mujoco.MjData(self.env.model)
+        self._mujoco.mj_copyData(state, self.env.model, self.env.data)
+        return CameraFrame(self, obs["proprio"], state)
 
-    def reset(self, seed: int) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
+    def render(self, state: Any, camera: str) -> np.ndarray:
+        """One (H, W, 3) uint8 image of `camera` in the simulation state `state` (an MjData)."""
+        if self._renderer is None:
+            raise EvalConfigError("render: this CameraEnv is closed")
+        self._renderer.update_scene(state, camera=self._camera_names[camera])
+        self.renders += 1
+        return self._renderer.render()
+
+    def recycle(self, state: Any) -> None:
+        self._free.append(state)
+
+    def reset(self, seed: int) -> tuple[CameraFrame, dict[str, Any]]:
         obs, info = self.env.reset(seed)
-        return self._render(obs), info
+        return self._frame(obs), info
 
-    def step(self, action: np.ndarray) -> tuple[dict[str, np.ndarray], float, bool, bool, dict[str, Any]]:
+    def step(self, action: np.ndarray) -> tuple[CameraFrame, float, bool, bool, dict[str, Any]]:
         obs, r, terminated, truncated, info = self.env.step(action)
-        return self._render(obs), r, terminated, truncated, info
+        return self._frame(obs), r, terminated, truncated, info
 
     def close(self) -> None:
-        self._renderer.close()
+        if self._renderer is not None:
+            self._renderer.close()
+            self._renderer = None
+        self._free.clear()
         self.env.close()
 
 
 class EnvPool:
-    """Reusable CameraEnvs per (task, cameras) (building one costs a MuJoCo model and a renderer);
-    at most `max_idle` idle envs are kept, the least recently used beyond that are closed."""
+    """Reusable CameraEnvs per task (building one costs a MuJoCo model and a renderer); at most
+    `max_idle` idle envs are kept, the least recently used beyond that are closed."""
 
     def __init__(self, max_idle: int = 12) -> None:
         self.max_idle = max_idle
-        self._idle: list[tuple[tuple[str, tuple[str, ...]], CameraEnv]] = []  # least recently used first
+        self._idle: list[tuple[str, CameraEnv]] = []  # least recently used first
         self._all: list[CameraEnv] = []
         self.created = 0
 
-    def get(self, task: str, cameras: tuple[str, ...] = ("agentview", "wrist")) -> CameraEnv:
-        key = (task, tuple(cameras))
+    def get(self, task: str) -> CameraEnv:
         for i, (k, env) in enumerate(self._idle):
-            if k == key:
+            if k == task:
                 del self._idle[i]
                 return env
-        env = CameraEnv(task, tuple(cameras))
+        env = CameraEnv(task)
         self._all.append(env)
         self.created += 1
         return env
 
     def put(self, task: str, env: CameraEnv) -> None:
-        self._idle.append(((task, tuple(c for c, _ in env._cameras)), env))
+        self._idle.append((task, env))
         while len(self._idle) > self.max_idle:
             _, old = self._idle.pop(0)
             old.close()
@@ -281,7 +339,7 @@ def run_episodes(runner: PolicyRunner, jobs: Iterable[EpisodeJob], pool: EnvPool
     slots: list[_Slot] = []
 
     def start(job: EpisodeJob) -> _Slot:
-        env = pool.get(job.task, runner.cameras)
+        env = pool.get(job.task)
         obs, _ = env.reset(env_seed(job.seed, job.episode))
         slot = _Slot(job, env, DelaySampler(job.d_max, episode_rng(job.seed, job.task, job.d_max, job.episode)),
                      FrameHistory(job.d_max), env.instruction,
@@ -326,8 +384,14 @@ def run_episodes(runner: PolicyRunner, jobs: Iterable[EpisodeJob], pool: EnvPool
                    "mean_k": float(np.mean(s.ks)) if s.ks else 0.0, "queries": s.queries,
                    "wall_s": round(time.monotonic() - s.started, 3), "checkpoint": spec.checkpoint,
                    "model_version": runner.version, "weights_sha": runner.weights_sha}
-            if s.trace is not None:
+            if s.trace is not None:  # frames as plain dicts of what was read: a trace outlives the env
+                frozen: dict[int, dict[str, np.ndarray]] = {}
+                originals = [q[key] for q in s.trace for key in ("frame", "frame_t")]  # ids stay unique
+                for q in s.trace:
+                    for key in ("frame", "frame_t"):
+                        q[key] = frozen.setdefault(id(q[key]), q[key].freeze())
                 rec["trace"] = s.trace
+                del originals
             yield rec
         refill()
 

@@ -69,19 +69,41 @@ def test_chunk_mode_queries_every_exec_horizon_and_vlash_uses_current_proprio(ti
         np.testing.assert_allclose(q["chunk"], edge.act_single(q["h"]), atol=2e-3)
 
 
-def test_env_renders_only_the_cameras_the_policy_reads(tiny_checkpoints) -> None:
-    runner = PolicyRunner(MethodSpec("ce", str(tiny_checkpoints["cloudedge"]), "vision"))
-    assert set(runner.cameras) == set(runner.cfg.backbone_cameras) | set(runner.cfg.edge_cameras)
-    with EnvPool() as pool:
-        env = pool.get(TASK, runner.cameras)
-        obs, _ = env.reset(3)
-        assert set(obs) == {"proprio", *runner.cameras}
-        from sim.env import EnvConfig, FrankaEnv
+def test_lazy_frames_are_the_images_an_eager_render_gives() -> None:
+    """CameraFrames render from a state copy, possibly many steps later and after other frames: the
+    images must equal the env's own eager renderer on the same trajectory, bit for bit."""
+    from sim.env import EnvConfig, FrankaEnv
 
-        with FrankaEnv(TASK, EnvConfig(render=True)) as ref:  # the env's own renderer, same state
-            ref_obs, _ = ref.reset(3)
-            for c in runner.cameras:
-                np.testing.assert_array_equal(obs[c], ref_obs[c])
+    rng = np.random.default_rng(0)
+    actions = rng.uniform(-1, 1, (12, 7))
+    with EnvPool() as pool, FrankaEnv(TASK, EnvConfig(render=True)) as ref:
+        env = pool.get(TASK)
+        frame, _ = env.reset(3)
+        ref_obs, _ = ref.reset(3)
+        frames, refs = [frame], [ref_obs]
+        for a in actions:
+            frames.append(env.step(a)[0])
+            refs.append(ref.step(a)[0])
+        assert env.renders == 0 and all(f.rendered == () for f in frames)  # nothing drawn until read
+        for i in [12, 0, 7, 3, 12]:  # out of order, one twice
+            for cam in ("wrist", "agentview"):
+                np.testing.assert_array_equal(frames[i][cam], refs[i][cam])
+            np.testing.assert_array_equal(frames[i]["proprio"], refs[i]["proprio"])
+        assert env.renders == 8  # four frames × two cameras, the repeated frame from its cache
+        with pytest.raises(KeyError):
+            frames[0]["depth"]
+        n_states = len(env._free)
+        del frames, frame
+        assert len(env._free) == n_states + 13  # every state copy went back to the env
+
+
+def test_chunk_mode_renders_only_the_frames_it_reads(tiny_checkpoints) -> None:
+    runner = PolicyRunner(MethodSpec("sp", str(tiny_checkpoints["single_path"]), "chunk", exec_horizon=4))
+    with EnvPool() as pool:
+        recs = list(run_episodes(runner, [EpisodeJob("pilot", TASK, 0, 0, 0)], pool, n_envs=1, max_steps=9))
+        (env,) = pool._all
+        assert recs[0]["queries"] == 3  # frames 0, 4, 8: one agentview image each
+        assert env.renders == 3 * len(runner.cfg.backbone_cameras)
 
 
 def test_vision_mode_rejects_single_path_checkpoint(tiny_checkpoints) -> None:
