@@ -73,19 +73,25 @@ def weights_path(variant: str) -> Path:
 class Conv2dSame(nn.Conv2d):
     """nn.Conv2d with TensorFlow 'SAME' padding computed from the input size.  Symmetric padding
     (every stride-1 conv) is left to the convolution itself; only the asymmetric stride-2 case
-    pays for an explicit F.pad copy."""
+    pays for an explicit F.pad copy (MBConvBlock avoids even that, see there)."""
 
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
-        ih, iw = x.shape[-2:]
+    def same_padding(self, ih: int, iw: int) -> tuple[int, int, int, int]:
+        """(top, bottom, left, right) zero padding of TF 'SAME' for an ih × iw input."""
         kh, kw = self.weight.shape[-2:]
         sh, sw = self.stride
         pad_h = max((math.ceil(ih / sh) - 1) * sh + kh - ih, 0)
         pad_w = max((math.ceil(iw / sw) - 1) * sw + kw - iw, 0)
-        if pad_h % 2 == 0 and pad_w % 2 == 0:
-            return F.conv2d(x, self.weight, self.bias, self.stride, (pad_h // 2, pad_w // 2), self.dilation,
-                            self.groups)
-        x = F.pad(x, [pad_w // 2, pad_w - pad_w // 2, pad_h // 2, pad_h - pad_h // 2])
+        return pad_h // 2, pad_h - pad_h // 2, pad_w // 2, pad_w - pad_w // 2
+
+    def forward_prepadded(self, x: torch.Tensor) -> torch.Tensor:
+        """The convolution of an input that already carries its SAME padding."""
         return F.conv2d(x, self.weight, self.bias, self.stride, 0, self.dilation, self.groups)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        top, bottom, left, right = self.same_padding(*x.shape[-2:])
+        if top == bottom and left == right:
+            return F.conv2d(x, self.weight, self.bias, self.stride, (top, left), self.dilation, self.groups)
+        return self.forward_prepadded(F.pad(x, [left, right, top, bottom]))
 
 
 def _fold_into(conv: nn.Conv2d, bn: nn.BatchNorm2d) -> None:
@@ -113,6 +119,8 @@ class MBConvBlock(nn.Module):
         self._project_conv = Conv2dSame(expand_ch, out_ch, 1, bias=False)
         self._bn2 = nn.BatchNorm2d(out_ch, eps=BN_EPS)
         self.skip = stride == 1 and in_ch == out_ch
+        # pad the narrow input rather than the expanded tensor (forward); False: the plain order
+        self.pad_before_expand = self.has_expand and stride == 2
 
     def fold_batchnorm(self) -> None:
         """Inference only: fold every BatchNorm into the conv before it (see EfficientNetLite)."""
@@ -123,11 +131,34 @@ class MBConvBlock(nn.Module):
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         y = x
-        if self.has_expand:
-            y = F.relu6(self._bn0(self._expand_conv(y)), inplace=True)
-        y = F.relu6(self._bn1(self._depthwise_conv(y)), inplace=True)
+        if self.pad_before_expand:
+            # The stride-2 depthwise conv needs asymmetric SAME padding, an F.pad copy of the expanded
+            # tensor (6× the channels of x).  Pad x instead, expand, and zero the border rows and
+            # columns, which the 1×1 expand filled with relu6(bias): the same tensor, bit for bit
+            # (tested); a trunk pass 1.02–1.18× faster at batch 1–12 (bench/bench_encoder.py).
+            top, bottom, left, right = self._depthwise_conv.same_padding(*x.shape[-2:])
+            y = F.relu6(self._bn0(self._expand_conv(F.pad(y, [left, right, top, bottom]))), inplace=True)
+            _zero_border(y, top, bottom, left, right)
+            y = F.relu6(self._bn1(self._depthwise_conv.forward_prepadded(y)), inplace=True)
+        else:
+            if self.has_expand:
+                y = F.relu6(self._bn0(self._expand_conv(y)), inplace=True)
+            y = F.relu6(self._bn1(self._depthwise_conv(y)), inplace=True)
         y = self._bn2(self._project_conv(y))
         return y + x if self.skip else y
+
+
+def _zero_border(x: torch.Tensor, top: int, bottom: int, left: int, right: int) -> None:
+    """Zero `top`/`bottom` rows and `left`/`right` columns of an (N, C, H, W) tensor, in place."""
+    h, w = x.shape[-2:]
+    if top:
+        x[:, :, :top].zero_()
+    if bottom:
+        x[:, :, h - bottom:].zero_()
+    if left:
+        x[:, :, :, :left].zero_()
+    if right:
+        x[:, :, :, w - right:].zero_()
 
 
 class EfficientNetLite(nn.Module):

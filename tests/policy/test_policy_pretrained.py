@@ -90,3 +90,21 @@ def test_folded_batchnorm_matches_the_unfolded_module(size: int) -> None:
         np.testing.assert_allclose(t_folded.numpy(), t_plain.numpy(), atol=1e-4)
         np.testing.assert_allclose(folded(x).numpy(), plain(x).numpy(), atol=1e-4)
     assert folded.fold_batchnorm() is folded  # idempotent
+
+
+@pytest.mark.parametrize("size,fold", [(128, True), (96, True), (128, False), (65, True)])
+def test_padding_before_the_expand_conv_changes_no_bit(size: int, fold: bool) -> None:
+    """Stride-2 blocks pad their narrow input and zero the expanded border instead of padding the
+    expanded tensor: the trunk output must be identical, for odd sizes (other SAME paddings) too."""
+    model = load_efficientnet_lite("lite0", fold_batchnorm=fold).to(memory_format=torch.channels_last)
+    blocks = [b for b in model._blocks if b.pad_before_expand]
+    assert len(blocks) == 4  # the first block of each stride-2 stage after the stem
+    rng = np.random.default_rng(size)
+    x = model.preprocess(torch.from_numpy(rng.integers(0, 256, (3, size, size, 3), dtype=np.uint8)))
+    x = x.contiguous(memory_format=torch.channels_last)
+    with torch.inference_mode():
+        fast = model.trunk(x).clone()
+        for b in blocks:
+            b.pad_before_expand = False
+        plain = model.trunk(x)
+    assert torch.equal(fast, plain)
