@@ -185,20 +185,25 @@ class _Slot:
     trace: list[dict[str, Any]] | None = None
 
 
-CAMERAS: dict[str, str] = {"agentview": "agentview", "wrist": "wrist"}  # observation key → MuJoCo camera
+CAMERAS: tuple[str, ...] = ("agentview", "wrist")  # observation keys a CameraFrame can render
+# What mjv_updateScene reads of an MjData for this scene (geoms, cameras, lights, tendons, mocap
+# bodies): the kinematics the last mj_step computed.  A frame keeps copies of these few KB; a whole
+# MjData copy would keep its 2 MB buffer (and the bit-exact test below would catch a missing field).
+RENDER_FIELDS: tuple[str, ...] = ("qpos", "mocap_pos", "mocap_quat", "xpos", "xquat", "xmat", "geom_xpos",
+                                  "geom_xmat", "site_xpos", "site_xmat", "cam_xpos", "cam_xmat", "light_xpos",
+                                  "light_xdir", "ten_wrapadr", "ten_wrapnum", "wrap_obj", "wrap_xpos")
 
 
 class CameraFrame(Mapping[str, np.ndarray]):
     """One observation of a CameraEnv: "proprio" at once, each camera image rendered on first access
-    from a copy of the simulation state taken at that step, so it is the image an eager render would
-    have given, bit for bit (tested).  Most frames of a delayed rollout are never looked at: a chunk
-    policy reads one frame in eight, a re-planning one about two in three at d_max > 0, and rendering
-    is the largest cost of a step on a software rasteriser.  The state copy goes back to its env's
-    free list when the frame is dropped."""
+    from a copy of the simulation's kinematics taken at that step, so it is the image an eager render
+    would have given, bit for bit (tested).  Most frames of a delayed rollout are never looked at: a
+    chunk policy reads one frame in eight, a re-planning one about two in three at d_max > 0, and
+    rendering is the largest cost of a step on a software rasteriser."""
 
-    def __init__(self, env: "CameraEnv", proprio: np.ndarray, state: Any) -> None:
+    def __init__(self, env: "CameraEnv", proprio: np.ndarray, kinematics: tuple[np.ndarray, ...]) -> None:
         self._env = env
-        self._state = state
+        self._kinematics = kinematics
         self._proprio = proprio
         self._images: dict[str, np.ndarray] = {}
 
@@ -209,7 +214,7 @@ class CameraFrame(Mapping[str, np.ndarray]):
         if image is None:
             if key not in CAMERAS:
                 raise KeyError(key)
-            image = self._images[key] = self._env.render(self._state, key)
+            image = self._images[key] = self._env.render(self._kinematics, key)
         return image
 
     def __iter__(self) -> Iterator[str]:
@@ -228,9 +233,6 @@ class CameraFrame(Mapping[str, np.ndarray]):
         """A plain dict of proprio and the images rendered so far (outlives the env)."""
         return {"proprio": self._proprio, **self._images}
 
-    def __del__(self) -> None:
-        self._env.recycle(self._state)
-
 
 class CameraEnv:
     """A FrankaEnv built without its own renderer, plus one renderer that draws a camera only when
@@ -241,12 +243,12 @@ class CameraEnv:
         from sim.mujoco_gl import load_mujoco
         from sim.scene import AGENTVIEW_CAMERA, WRIST_CAMERA
 
-        self._mujoco = load_mujoco()
+        mujoco = load_mujoco()
         self._camera_names = {"agentview": AGENTVIEW_CAMERA, "wrist": WRIST_CAMERA}
         self.env = FrankaEnv(task, EnvConfig(render=False))
         size = self.env.config.image_size_px
-        self._renderer = self._mujoco.Renderer(self.env.model, size, size)
-        self._free: list[Any] = []  # MjData copies no frame holds any more
+        self._renderer = mujoco.Renderer(self.env.model, size, size)
+        self._scratch = mujoco.MjData(self.env.model)  # kinematics of the frame being drawn
         self.renders = 0  # camera images drawn (for tests and profiling)
 
     @property
@@ -258,20 +260,18 @@ class CameraEnv:
         return self.env.max_steps
 
     def _frame(self, obs: dict[str, np.ndarray]) -> CameraFrame:
-        state = self._free.pop() if self._free else self._mujoco.MjData(self.env.model)
-        self._mujoco.mj_copyData(state, self.env.model, self.env.data)
-        return CameraFrame(self, obs["proprio"], state)
+        data = self.env.data
+        return CameraFrame(self, obs["proprio"], tuple(getattr(data, f).copy() for f in RENDER_FIELDS))
 
-    def render(self, state: Any, camera: str) -> np.ndarray:
-        """One (H, W, 3) uint8 image of `camera` in the simulation state `state` (an MjData)."""
+    def render(self, kinematics: tuple[np.ndarray, ...], camera: str) -> np.ndarray:
+        """One (H, W, 3) uint8 image of `camera` in the state whose `RENDER_FIELDS` are `kinematics`."""
         if self._renderer is None:
             raise EvalConfigError("render: this CameraEnv is closed")
-        self._renderer.update_scene(state, camera=self._camera_names[camera])
+        for name, value in zip(RENDER_FIELDS, kinematics):
+            getattr(self._scratch, name)[...] = value
+        self._renderer.update_scene(self._scratch, camera=self._camera_names[camera])
         self.renders += 1
         return self._renderer.render()
-
-    def recycle(self, state: Any) -> None:
-        self._free.append(state)
 
     def reset(self, seed: int) -> tuple[CameraFrame, dict[str, Any]]:
         obs, info = self.env.reset(seed)
@@ -285,7 +285,6 @@ class CameraEnv:
         if self._renderer is not None:
             self._renderer.close()
             self._renderer = None
-        self._free.clear()
         self.env.close()
 
 

@@ -25,7 +25,7 @@ def _encode(ckpt, frame, proprio) -> np.ndarray:
                      ["put the toy bear into the box"], proprio[None])[0]
 
 
-@pytest.mark.parametrize("name", ["cloudedge", "cloudedge_agentview", "cloudedge_map", "cloudedge_spatial"])
+@pytest.mark.parametrize("name", ["cloudedge", "cloudedge_agentview", "cloudedge_pooled", "cloudedge_spatial"])
 def test_vision_head_uses_h_of_frame_t_minus_k(tiny_checkpoints, name) -> None:
     ckpt = tiny_checkpoints[name]
     recs = _trace(MethodSpec("ce", str(ckpt), "vision"), d_max=6, steps=10)
@@ -70,8 +70,9 @@ def test_chunk_mode_queries_every_exec_horizon_and_vlash_uses_current_proprio(ti
 
 
 def test_lazy_frames_are_the_images_an_eager_render_gives() -> None:
-    """CameraFrames render from a state copy, possibly many steps later and after other frames: the
-    images must equal the env's own eager renderer on the same trajectory, bit for bit."""
+    """CameraFrames render from a copy of the kinematics, possibly many steps later and after other
+    frames: the images must equal the env's own eager renderer on the same trajectory, bit for bit
+    (this also catches a field mjv_updateScene reads that RENDER_FIELDS lacks)."""
     from sim.env import EnvConfig, FrankaEnv
 
     rng = np.random.default_rng(0)
@@ -92,9 +93,8 @@ def test_lazy_frames_are_the_images_an_eager_render_gives() -> None:
         assert env.renders == 8  # four frames × two cameras, the repeated frame from its cache
         with pytest.raises(KeyError):
             frames[0]["depth"]
-        n_states = len(env._free)
-        del frames, frame
-        assert len(env._free) == n_states + 13  # every state copy went back to the env
+        # a frame holds kilobytes, not an MjData (whose 2 MB buffer per step filled a worker's memory)
+        assert sum(a.nbytes for a in frames[0]._kinematics) < 32_000
 
 
 def test_chunk_mode_renders_only_the_frames_it_reads(tiny_checkpoints) -> None:
