@@ -28,10 +28,9 @@ def tiny_checkpoints(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path
     # the agentview-only edge head (the preset before the wrist joined z_t; older checkpoints)
     s2a = dataclasses.replace(s2, model=dataclasses.replace(s2.model, edge_cameras=("agentview",)))
     Trainer(s2a, data, root / "cloudedge_agentview", init_from=root / "single_path").run(progress=False)
-    # z_t from the flattened trunk maps instead of the pooled embeddings (reads the wrist tokens too)
-    s2m = dataclasses.replace(s2, model=dataclasses.replace(s2.model, edge_feature="map"))
-    mdata = prepare_data(demos, [s1.model, s2m.model], 2, cache_root=root / "cache", progress=False)
-    Trainer(s2m, mdata, root / "cloudedge_map", init_from=root / "single_path").run(progress=False)
+    # z_t from the pooled embeddings instead of the flattened trunk maps (the preset before the sixth session)
+    s2p = dataclasses.replace(s2, model=dataclasses.replace(s2.model, edge_feature="pooled"))
+    Trainer(s2p, data, root / "cloudedge_pooled", init_from=root / "single_path").run(progress=False)
     # the trainable spatial-keypoint pathway (reads raw images, so its own data without release)
     s1s = dataclasses.replace(preset("single_path_spatial"), **fast)
     s2s = dataclasses.replace(preset("cloudedge_spatial"), **fast)
@@ -39,5 +38,5 @@ def tiny_checkpoints(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path
     Trainer(s1s, sdata, root / "single_path_spatial").run(progress=False)
     Trainer(s2s, sdata, root / "cloudedge_spatial", init_from=root / "single_path_spatial").run(progress=False)
     return {"single_path": root / "single_path", "cloudedge": root / "cloudedge",
-            "cloudedge_agentview": root / "cloudedge_agentview", "cloudedge_map": root / "cloudedge_map",
+            "cloudedge_agentview": root / "cloudedge_agentview", "cloudedge_pooled": root / "cloudedge_pooled",
             "cloudedge_spatial": root / "cloudedge_spatial", "root": root}

@@ -39,10 +39,20 @@ def test_cache_holds_frozen_outputs(data, synthetic_demos) -> None:
     n = len(synthetic_demos.actions)
     assert data.cache.tokens["lite0/agentview"].shape == (n, 16, 320)
     assert data.cache.pooled["lite0/agentview"].shape == (n, 1280)
-    # the wrist is an edge camera of the cloudedge preset: its pooled z_t is loaded, its tokens
-    # (only a backbone camera needs them) are not
+    # the wrist is an edge camera of the cloudedge preset, whose z_t is each camera's trunk map:
+    # its tokens are loaded as well as its pooled embedding
+    assert data.cache.tokens["lite0/wrist"].shape == (n, 16, 320)
     assert data.cache.pooled["lite0/wrist"].shape == (n, 1280)
-    assert "lite0/wrist" not in data.cache.tokens
+
+
+def test_pooled_edge_feature_loads_no_edge_tokens(data, synthetic_demos, policy_cache_root) -> None:
+    """A pooled z_t needs only the wrist's pooled embedding; its tokens (0.8 GB for the real demos)
+    stay on disk."""
+    pooled = dataclasses.replace(preset("cloudedge").model, edge_feature="pooled")
+    d = prepare_data(synthetic_demos, [preset("single_path").model, pooled], holdout_every=3,
+                     cache_root=policy_cache_root, progress=False)
+    assert d.cache.pooled["lite0/wrist"].shape == (len(synthetic_demos.actions), 1280)
+    assert "lite0/wrist" not in d.cache.tokens
     assert data.cache.lang.shape == (6, 384)
     assert data.heldout_episode.sum() == 2  # one per task at holdout_every=3
 
@@ -97,7 +107,7 @@ def test_stage2_dual_path_round_trip_gives_identical_actions(data, stage1, tmp_p
     np.testing.assert_array_equal(a1, a2)
     # identical to the in-memory trained model on the same inputs
     with torch.inference_mode():
-        z = torch.from_numpy(data.cache.edge_features("lite0", cfg.model.edge_cameras, i[:1]))
+        z = torch.from_numpy(data.cache.edge_features("lite0", cfg.model.edge_cameras, i[:1], cfg.model.edge_feature))
         ref = trained.denormalize_actions(trained.act(torch.from_numpy(h[:1]), z, None))[0].numpy()
     np.testing.assert_allclose(a1, ref, atol=1e-5)
     with pytest.raises(ConfigError, match="act_single"):
