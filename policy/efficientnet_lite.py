@@ -135,7 +135,7 @@ class MBConvBlock(nn.Module):
             # The stride-2 depthwise conv needs asymmetric SAME padding, an F.pad copy of the expanded
             # tensor (6× the channels of x).  Pad x instead, expand, and zero the border rows and
             # columns, which the 1×1 expand filled with relu6(bias): the same tensor, bit for bit
-            # (tested); a trunk pass 1.02–1.18× faster at batch 1–12 (bench/bench_encoder.py).
+            # (tested); a trunk pass 1.02× faster at batch 1, 1.11× at 12 (bench/bench_encoder.py).
             top, bottom, left, right = self._depthwise_conv.same_padding(*x.shape[-2:])
             y = F.relu6(self._bn0(self._expand_conv(F.pad(y, [left, right, top, bottom]))), inplace=True)
             _zero_border(y, top, bottom, left, right)
