@@ -34,18 +34,7 @@ def _eager_pool(cameras: tuple[str, ...]) -> Any:
                 frame[c]
             return frame
 
-    class EagerPool(EnvPool):
-        def get(self, task: str) -> CameraEnv:
-            for i, (k, env) in enumerate(self._idle):
-                if k == task:
-                    del self._idle[i]
-                    return env
-            env = EagerEnv(task)
-            self._all.append(env)
-            self.created += 1
-            return env
-
-    return EagerPool()
+    return EnvPool(env_factory=EagerEnv)
 
 
 def _run(runner: Any, jobs: list[Any], eager: bool, n_envs: int, max_steps: int) -> dict[str, Any]:
@@ -58,7 +47,7 @@ def _run(runner: Any, jobs: list[Any], eager: bool, n_envs: int, max_steps: int)
         t0 = time.perf_counter()
         recs = list(run_episodes(runner, jobs, pool, n_envs=n_envs, max_steps=max_steps))
         wall = time.perf_counter() - t0
-        renders = sum(env.renders for env in pool._all)
+        renders = sum(env.renders for env in pool.envs)
     steps = sum(r["steps"] for r in recs)
     return {"wall_s": wall, "steps": steps, "renders": renders,
             "outcome": [(r["task"], r["episode"], r["success"], r["steps"]) for r in sorted(

@@ -292,18 +292,24 @@ class EnvPool:
     """Reusable CameraEnvs per task (building one costs a MuJoCo model and a renderer); at most
     `max_idle` idle envs are kept, the least recently used beyond that are closed."""
 
-    def __init__(self, max_idle: int = 12) -> None:
+    def __init__(self, max_idle: int = 12, env_factory: Callable[[str], CameraEnv] | None = None) -> None:
         self.max_idle = max_idle
+        self._factory: Callable[[str], CameraEnv] = env_factory if env_factory is not None else CameraEnv
         self._idle: list[tuple[str, CameraEnv]] = []  # least recently used first
         self._all: list[CameraEnv] = []
         self.created = 0
+
+    @property
+    def envs(self) -> tuple[CameraEnv, ...]:
+        """Every open env, idle or in use."""
+        return tuple(self._all)
 
     def get(self, task: str) -> CameraEnv:
         for i, (k, env) in enumerate(self._idle):
             if k == task:
                 del self._idle[i]
                 return env
-        env = CameraEnv(task)
+        env = self._factory(task)
         self._all.append(env)
         self.created += 1
         return env

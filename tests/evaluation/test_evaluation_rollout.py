@@ -101,7 +101,7 @@ def test_chunk_mode_renders_only_the_frames_it_reads(tiny_checkpoints) -> None:
     runner = PolicyRunner(MethodSpec("sp", str(tiny_checkpoints["single_path"]), "chunk", exec_horizon=4))
     with EnvPool() as pool:
         recs = list(run_episodes(runner, [EpisodeJob("pilot", TASK, 0, 0, 0)], pool, n_envs=1, max_steps=9))
-        (env,) = pool._all
+        (env,) = pool.envs
         assert recs[0]["queries"] == 3  # frames 0, 4, 8: one agentview image each
         assert env.renders == 3 * len(runner.cfg.backbone_cameras)
 
