@@ -42,8 +42,10 @@ def _run(runner: Any, jobs: list[Any], eager: bool, n_envs: int, max_steps: int)
 
     pool = _eager_pool(runner.cameras) if eager else EnvPool()
     with pool:
-        for job in jobs:  # build the envs outside the timed part (both ways alike)
-            pool.put(job.task, pool.get(job.task))
+        # build every env the lock-step batch will hold outside the timed part (both ways alike)
+        envs = [(job.task, pool.get(job.task)) for job in jobs[:n_envs]]
+        for task, env in envs:
+            pool.put(task, env)
         t0 = time.perf_counter()
         recs = list(run_episodes(runner, jobs, pool, n_envs=n_envs, max_steps=max_steps))
         wall = time.perf_counter() - t0

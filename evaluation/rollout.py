@@ -27,6 +27,7 @@ from evaluation.errors import EvalConfigError
 from evaluation.methods import MethodSpec
 from policy.efficientnet_lite import trunk_tokens
 from policy.inference import edge_embedding
+from sim.env import OBS_IMAGE_KEYS  # the camera keys a CameraFrame can render
 
 logger = logging.getLogger(__name__)
 
@@ -185,7 +186,6 @@ class _Slot:
     trace: list[dict[str, Any]] | None = None
 
 
-CAMERAS: tuple[str, ...] = ("agentview", "wrist")  # observation keys a CameraFrame can render
 # What mjv_updateScene reads of an MjData for this scene (geoms, cameras, lights, tendons, mocap
 # bodies): the kinematics the last mj_step computed.  A frame keeps copies of these few KB; a whole
 # MjData copy would keep its 2 MB buffer (and the bit-exact test below would catch a missing field).
@@ -212,17 +212,17 @@ class CameraFrame(Mapping[str, np.ndarray]):
             return self._proprio
         image = self._images.get(key)
         if image is None:
-            if key not in CAMERAS:
+            if key not in OBS_IMAGE_KEYS:
                 raise KeyError(key)
             image = self._images[key] = self._env.render(self._kinematics, key)
         return image
 
     def __iter__(self) -> Iterator[str]:
         yield "proprio"
-        yield from CAMERAS
+        yield from OBS_IMAGE_KEYS
 
     def __len__(self) -> int:
-        return 1 + len(CAMERAS)
+        return 1 + len(OBS_IMAGE_KEYS)
 
     @property
     def rendered(self) -> tuple[str, ...]:

@@ -160,8 +160,8 @@ _SINGLE = ModelConfig(head="single")
 # The edge head sees the current agentview *and* wrist image: the close-up view is what moved
 # closed-loop success (docs/training.md "The wrist camera in z_t"), and with the BatchNorm-folded
 # encoder both passes fit the 15 ms edge budget.  z_t keeps each camera's 4×4 trunk map (2 × 5120-d)
-# rather than its pooled embedding: where the cube sits relative to the fingers survives, and it
-# succeeded in 101 of 480 gate episodes against 61 (docs/training.md "z_t from the trunk map").
+# rather than its pooled embedding (it keeps the 4×4 spatial layout), and it succeeded in 101 of
+# 480 gate episodes against 61 (docs/training.md "z_t from the trunk map").
 _CLOUDEDGE = ModelConfig(head="vision", edge_encoder="lite0", lora_rank=8, edge_cameras=("agentview", "wrist"),
                          edge_feature="map")
 _SPATIAL = 32  # keypoints of the *_spatial presets
