@@ -6,8 +6,14 @@ round so machine noise hits both alike: "eager" renders every camera the policy 
 step (what the evaluator did before), "lazy" is the shipped evaluator.  The bench checks that both
 end every episode alike (success and step count; column "same").
 
+`--unblocked` adds a third mode, "unblocked": lazy frames, but backbone / head passes over exactly
+the rows asked for instead of the evaluator's fixed blocks of `MODEL_BLOCK_ROWS` (what the
+evaluator did before the seventh session; its outcomes may differ, so "same" then compares eager
+with lazy only).  Its column is the fixed blocks' cost: unblocked ms/step ÷ lazy ms/step.
+
 Usage: .venv/bin/python bench/bench_eval.py [--methods cloudedge,single_path,single_path_replan,vlash]
-           [--ckpt vlash=runs/s3/vlash] [--d-max 20] [--episodes 6] [--max-steps 100] [--rounds 2] [--json]
+           [--ckpt vlash=runs/s3/vlash] [--d-max 20] [--episodes 6] [--max-steps 100] [--rounds 2]
+           [--unblocked] [--json]
 """
 
 from __future__ import annotations
@@ -43,9 +49,8 @@ def _run(runner: Any, jobs: list[Any], eager: bool, n_envs: int, max_steps: int)
     pool = _eager_pool(runner.cameras) if eager else EnvPool()
     with pool:
         # build every env the lock-step batch will hold outside the timed part (both ways alike)
-        envs = [(job.task, pool.get(job.task)) for job in jobs[:n_envs]]
-        for task, env in envs:
-            pool.put(task, env)
+        for env in [pool.get(job.task) for job in jobs[:n_envs]]:
+            pool.put(env)
         t0 = time.perf_counter()
         recs = list(run_episodes(runner, jobs, pool, n_envs=n_envs, max_steps=max_steps))
         wall = time.perf_counter() - t0
@@ -67,13 +72,15 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--max-steps", type=int, default=100, help="cap per episode")
     ap.add_argument("--rounds", type=int, default=2, help="eager/lazy alternations per method")
     ap.add_argument("--threads", type=int, default=1, help="torch threads (the sweep's workers use 1)")
+    ap.add_argument("--unblocked", action="store_true",
+                    help="also time backbone/head passes without the fixed row blocks (their cost)")
     ap.add_argument("--json", action="store_true", help="print one JSON object instead of a table")
     args = ap.parse_args(argv)
     os.environ.setdefault("MUJOCO_GL", "egl")
     import torch
 
     from evaluation.methods import resolve_methods
-    from evaluation.rollout import EpisodeJob, PolicyRunner
+    from evaluation.rollout import MODEL_BLOCK_ROWS, EpisodeJob, PolicyRunner
     from sim.tasks import suite_tasks
 
     torch.set_num_threads(args.threads)
@@ -85,11 +92,14 @@ def main(argv: list[str] | None = None) -> int:
                            "rounds": args.rounds, "methods": {}}
     for spec in resolve_methods(args.methods.split(","), overrides=overrides):
         runner = PolicyRunner(spec)
-        res: dict[str, list[dict[str, Any]]] = {"eager": [], "lazy": []}
+        modes = ("eager", "lazy") + (("unblocked",) if args.unblocked else ())
+        res: dict[str, list[dict[str, Any]]] = {mode: [] for mode in modes}
         for _ in range(args.rounds):
-            for mode in ("eager", "lazy"):
+            for mode in modes:
+                runner.block_rows = None if mode == "unblocked" else MODEL_BLOCK_ROWS
                 res[mode].append(_run(runner, jobs, mode == "eager", n_envs=6, max_steps=args.max_steps))
-        same = all(r["outcome"] == res["eager"][0]["outcome"] for m in res.values() for r in m)
+        runner.block_rows = MODEL_BLOCK_ROWS
+        same = all(r["outcome"] == res["eager"][0]["outcome"] for m in ("eager", "lazy") for r in res[m])
         row: dict[str, Any] = {"identical_outcomes": same}
         for mode, runs in res.items():
             steps = sum(r["steps"] for r in runs)
@@ -97,6 +107,8 @@ def main(argv: list[str] | None = None) -> int:
             row[mode] = {"ms_per_env_step": round(1000 * wall / steps, 2),
                          "renders_per_step": round(sum(r["renders"] for r in runs) / steps, 2)}
         row["speedup"] = round(row["eager"]["ms_per_env_step"] / row["lazy"]["ms_per_env_step"], 2)
+        if args.unblocked:
+            row["block_cost"] = round(row["lazy"]["ms_per_env_step"] / row["unblocked"]["ms_per_env_step"], 2)
         out["methods"][spec.name] = row
     if args.json:
         print(json.dumps(out, indent=1))
@@ -105,7 +117,9 @@ def main(argv: list[str] | None = None) -> int:
         for name, row in out["methods"].items():
             print(f"{name:20s} {row['eager']['ms_per_env_step']:14.2f} {row['lazy']['ms_per_env_step']:13.2f} "
                   f"{row['eager']['renders_per_step']:6.2f}→{row['lazy']['renders_per_step']:<6.2f} "
-                  f"{row['speedup']:8.2f}  {row['identical_outcomes']}")
+                  f"{row['speedup']:8.2f}  {row['identical_outcomes']}"
+                  + (f"  fixed blocks cost {row['block_cost']:.2f}× (unblocked "
+                     f"{row['unblocked']['ms_per_env_step']:.2f} ms/step)" if args.unblocked else ""))
     return 0
 
 

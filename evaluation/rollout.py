@@ -2,7 +2,10 @@
 
 A `PolicyRunner` holds one checkpoint's model, its frozen image trunk / edge encoder and the
 instruction embeddings.  `run_episodes` steps up to `n_envs` episodes in lock-step; per step it
-batches every frozen-trunk pass and every backbone/head pass across the episodes.
+batches every frozen-trunk pass and every backbone/head pass across the episodes.  Backbone and
+head passes go in blocks of a fixed number of rows (`MODEL_BLOCK_ROWS`), so an episode's actions do
+not depend on which episodes share its batch: a re-run reproduces every episode bit for bit,
+whatever the sweep plan, worker count or envs per worker.
 
 Per episode a `FrameHistory` keeps the last d_max + 1 observations and, computed lazily and at most
 once per frame, the frame's camera images (`CameraFrame`: only frames some query reads are ever
@@ -64,16 +67,47 @@ def _channels_last(x: torch.Tensor) -> torch.Tensor:
     return x.contiguous(memory_format=torch.channels_last)
 
 
+# Rows per backbone / head pass.  A GEMM's result for one row depends on how many rows it is computed
+# with (≈ 1e-7 between 1 and 6 rows on this CPU's BLAS; not on the other rows' values or order), and a
+# borderline episode flips on that.  So these passes always see exactly this many rows, the last
+# block padded with copies of its first row.  6 = the sweep's default envs per worker: CloudEdge,
+# which queries in every slot at every step, pads nothing.  The frozen trunk's convolutions are
+# batch-invariant as they are (tested), so frame features are not padded.
+MODEL_BLOCK_ROWS = 6
+
+
+def in_blocks(fn: Callable[..., torch.Tensor], *batch: torch.Tensor | None,
+              rows: int | None = MODEL_BLOCK_ROWS) -> torch.Tensor:
+    """`fn(*batch)` computed in blocks of exactly `rows` rows (the last padded with copies of its first
+    row, the padding's outputs dropped); `None` arguments pass through; rows=None: one plain pass."""
+    if rows is None:
+        return fn(*batch)
+    if rows < 1:
+        raise EvalConfigError(f"rows must be >= 1 or None, got {rows}")
+    n = next(b.shape[0] for b in batch if b is not None)
+    outs = []
+    for lo in range(0, n, rows):
+        take = min(rows, n - lo)
+        idx = torch.cat([torch.arange(lo, lo + take), torch.full((rows - take,), lo)])
+        outs.append(fn(*(None if b is None else b[idx] for b in batch))[:take])
+    return torch.cat(outs)
+
+
 class PolicyRunner:
     """One checkpoint, queried in batches.  Images are (N, H, W, 3) uint8."""
 
-    def __init__(self, spec: MethodSpec) -> None:
+    def __init__(self, spec: MethodSpec, block_rows: int | None = MODEL_BLOCK_ROWS) -> None:
+        """`block_rows`: rows per backbone / head pass (`in_blocks`); None = as many as are asked
+        (faster for a few queries, but results then depend on the batch's composition)."""
         from policy.checkpoint import load_checkpoint
         from policy.efficientnet_lite import load_efficientnet_lite
         from policy.inference import model_version
         from policy.minilm import SentenceEncoder
 
+        if block_rows is not None and block_rows < 1:
+            raise EvalConfigError(f"block_rows must be >= 1 or None, got {block_rows}")
         self.spec = spec
+        self.block_rows = block_rows
         self.model, config = load_checkpoint(Path(spec.checkpoint))
         self.cfg = self.model.cfg
         self.version = model_version(config)
@@ -135,7 +169,8 @@ class PolicyRunner:
         """Backbone on per-frame (tokens, keypoints) from `frame_features`: (B, L, D) float32 features."""
         p = self.model.normalize_proprio(torch.from_numpy(np.stack(proprio).astype(np.float32)))
         kp = (torch.from_numpy(np.stack([k for _, k in inputs])) if self.cfg.spatial_keypoints else None)
-        h = self.model.encode(torch.from_numpy(np.stack([t for t, _ in inputs])), torch.stack(list(langs)), p, kp)
+        h = in_blocks(self.model.encode, torch.from_numpy(np.stack([t for t, _ in inputs])), torch.stack(list(langs)),
+                      p, kp, rows=self.block_rows)
         return h.numpy()
 
     @torch.inference_mode()
@@ -143,12 +178,12 @@ class PolicyRunner:
         """Head: (B, T, A) denormalised action chunks in the env's [-1, 1] units."""
         ht = torch.from_numpy(np.asarray(h, np.float32))
         if self.cfg.head == "single":
-            out = self.model.act(ht)
+            out = in_blocks(self.model.act, ht, rows=self.block_rows)
         else:
             zt = torch.from_numpy(np.stack(z)) if z is not None and self.edge is not None else None
             p = (self.model.normalize_proprio(torch.from_numpy(np.stack(proprio).astype(np.float32)))
                  if self.cfg.edge_proprio else None)
-            out = self.model.act(ht, zt, p)
+            out = in_blocks(self.model.act, ht, zt, p, rows=self.block_rows)
         return self.model.denormalize_actions(out).numpy()
 
 
@@ -244,6 +279,7 @@ class CameraEnv:
         from sim.scene import AGENTVIEW_CAMERA, WRIST_CAMERA
 
         mujoco = load_mujoco()
+        self.task = task
         self._camera_names = {"agentview": AGENTVIEW_CAMERA, "wrist": WRIST_CAMERA}
         self.env = FrankaEnv(task, EnvConfig(render=False))
         size = self.env.config.image_size_px
@@ -314,8 +350,9 @@ class EnvPool:
         self.created += 1
         return env
 
-    def put(self, task: str, env: CameraEnv) -> None:
-        self._idle.append((task, env))
+    def put(self, env: CameraEnv) -> None:
+        """Return an env `get` gave out; it is reused for its task."""
+        self._idle.append((env.task, env))
         while len(self._idle) > self.max_idle:
             _, old = self._idle.pop(0)
             old.close()
@@ -383,7 +420,7 @@ def run_episodes(runner: PolicyRunner, jobs: Iterable[EpisodeJob], pool: EnvPool
                 finished.append((s, info))
         for s, info in finished:
             slots.remove(s)
-            pool.put(s.job.task, s.env)
+            pool.put(s.env)
             rec = {"method": spec.name, **s.job.to_dict(), "success": bool(info["success"]), "steps": s.t,
                    "max_steps": s.max_steps, "env_seed": env_seed(s.job.seed, s.job.episode),
                    "mean_k": float(np.mean(s.ks)) if s.ks else 0.0, "queries": s.queries,

@@ -4,9 +4,11 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+import torch
 
+from evaluation.errors import EvalConfigError
 from evaluation.methods import MethodSpec
-from evaluation.rollout import EnvPool, EpisodeJob, PolicyRunner, run_episodes
+from evaluation.rollout import EnvPool, EpisodeJob, PolicyRunner, in_blocks, run_episodes
 from policy.inference import load_cloud_backbone, load_edge_policy
 
 TASK = "pilot/bear_in_box_static"
@@ -111,3 +113,67 @@ def test_vision_mode_rejects_single_path_checkpoint(tiny_checkpoints) -> None:
 
     with pytest.raises(EvalConfigError, match="vision-head"):
         PolicyRunner(MethodSpec("x", str(tiny_checkpoints["single_path"]), "vision"))
+
+
+def test_in_blocks_passes_fixed_size_blocks_and_drops_the_padding() -> None:
+    seen: list[list[float]] = []
+
+    def fn(a: torch.Tensor, b: torch.Tensor | None) -> torch.Tensor:
+        assert b is None
+        seen.append(a.tolist())
+        return a * 2
+
+    out = in_blocks(fn, torch.arange(7.0), None, rows=3)
+    assert torch.equal(out, torch.arange(7.0) * 2)
+    assert seen == [[0, 1, 2], [3, 4, 5], [6, 6, 6]]  # the last block padded with its own first row
+    assert torch.equal(in_blocks(fn, torch.arange(2.0), None, rows=None), torch.arange(2.0) * 2)
+    with pytest.raises(EvalConfigError, match="rows"):
+        in_blocks(fn, torch.arange(2.0), None, rows=0)
+
+
+@pytest.mark.parametrize("name", ["single_path", "cloudedge"])
+def test_backbone_and_head_rows_do_not_depend_on_the_batch(tiny_checkpoints, name) -> None:
+    """A row's h and action chunk are the same bits whatever rows share its pass and in which order
+    (a plain GEMM's are not: they depend on the row count), so a re-run reproduces every episode."""
+    runner = PolicyRunner(MethodSpec(name, str(tiny_checkpoints[name]), "vision" if name == "cloudedge" else "chunk"))
+    rng = np.random.default_rng(0)
+    frames = [{c: rng.integers(0, 256, (128, 128, 3), dtype=np.uint8) for c in ("agentview", "wrist")}
+              for _ in range(8)]
+    feats = runner.frame_features(frames)
+    proprio = [rng.standard_normal(runner.cfg.proprio_dim).astype(np.float32) for _ in frames]
+    lang = runner.lang("put the toy bear into the box")
+
+    def run(idx: list[int]) -> tuple[np.ndarray, np.ndarray]:
+        h = runner.encode([feats[i][0] for i in idx], [lang] * len(idx), [proprio[i] for i in idx])
+        z = [feats[i][1] for i in idx] if runner.edge is not None else None
+        return h, runner.act(h, z, [proprio[i] for i in idx])
+
+    h_all, a_all = run(list(range(8)))
+    for idx in ([0], [3], [1, 0], [4, 2, 0], [5, 4, 3, 2, 1, 0], [7, 0, 6, 1, 5, 2, 4]):
+        h, a = run(idx)
+        for j, i in enumerate(idx):
+            assert np.array_equal(h[j], h_all[i]) and np.array_equal(a[j], a_all[i]), (idx, i)
+
+
+@pytest.fixture
+def one_torch_thread():
+    """What each sweep worker runs with (CLOUDEDGE_EVAL_THREADS=1).  With two threads the trunk's
+    convolutions at batch 1 split their work differently and differ from batch ≥ 2 by ≈ 1e-7."""
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)
+
+
+def test_an_episode_is_the_same_whatever_episodes_share_its_lock_step_batch(tiny_checkpoints,
+                                                                             one_torch_thread) -> None:
+    spec = MethodSpec("ce", str(tiny_checkpoints["cloudedge"]), "vision")
+    together = {r["episode"]: r for r in _trace(spec, d_max=4, steps=6, n_envs=3, episodes=3)}
+    runner = PolicyRunner(spec)
+    with EnvPool() as pool:
+        for e in range(3):
+            alone = next(run_episodes(runner, [EpisodeJob("pilot", TASK, 4, 0, e)], pool, n_envs=1, max_steps=6,
+                                      trace=True))
+            assert [q["k"] for q in alone["trace"]] == [q["k"] for q in together[e]["trace"]]
+            for q, r in zip(alone["trace"], together[e]["trace"], strict=True):
+                assert np.array_equal(q["h"], r["h"]) and np.array_equal(q["chunk"], r["chunk"]), (e, q["t"])
