@@ -425,7 +425,8 @@ def run_episodes(runner: PolicyRunner, jobs: Iterable[EpisodeJob], pool: EnvPool
                    "max_steps": s.max_steps, "env_seed": env_seed(s.job.seed, s.job.episode),
                    "mean_k": float(np.mean(s.ks)) if s.ks else 0.0, "queries": s.queries,
                    "wall_s": round(time.monotonic() - s.started, 3), "checkpoint": spec.checkpoint,
-                   "model_version": runner.version, "weights_sha": runner.weights_sha}
+                   "model_version": runner.version, "weights_sha": runner.weights_sha,
+                   "block_rows": runner.block_rows}  # absent in records made before fixed blocks existed
             if s.trace is not None:  # frames as plain dicts of what was read: a trace outlives the env
                 frozen: dict[int, dict[str, np.ndarray]] = {}
                 originals = [q[key] for q in s.trace for key in ("frame", "frame_t")]  # ids stay unique

@@ -17,7 +17,7 @@ import os
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Protocol
+from typing import Any, Protocol
 
 import numpy as np
 
@@ -27,11 +27,29 @@ logger = logging.getLogger(__name__)
 
 
 
+class ImageFrames(Protocol):
+    """(N, H, W, 3) uint8 images: an ndarray, or anything indexed like one on its first axis
+    (sim.jpeg_frames.JpegFrames, which decodes the indexed frames from JPEG)."""
+
+    @property
+    def shape(self) -> tuple[int, ...]: ...
+
+    @property
+    def dtype(self) -> Any: ...
+
+    @property
+    def ndim(self) -> int: ...
+
+    def __len__(self) -> int: ...
+
+    def __getitem__(self, key: Any) -> np.ndarray: ...
+
+
 class DemoArraysLike(Protocol):
     """The fields of sim.demos.DemoArrays the policy reads (see the demonstrations contract)."""
 
-    agentview: np.ndarray
-    wrist: np.ndarray
+    agentview: ImageFrames
+    wrist: ImageFrames
     proprio: np.ndarray
     actions: np.ndarray
     episode: np.ndarray

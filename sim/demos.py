@@ -33,6 +33,7 @@ import numpy as np
 from common.errors import WireValueError
 from common.jpeg import decode_jpeg
 from sim.errors import DemoFormatError
+from sim.jpeg_frames import JpegFrames, JpegFramesBuilder
 
 logger = logging.getLogger(__name__)
 
@@ -110,8 +111,8 @@ def write_episode(path: str | os.PathLike[str], episode: EpisodeRecord) -> Path:
 class DemoArrays:
     """All steps of all loaded episodes, concatenated (N steps in total)."""
 
-    agentview: np.ndarray  # (N, 128, 128, 3) uint8 RGB
-    wrist: np.ndarray  # (N, 128, 128, 3) uint8 RGB
+    agentview: np.ndarray | JpegFrames  # (N, 128, 128, 3) uint8 RGB (JpegFrames: decoded when indexed)
+    wrist: np.ndarray | JpegFrames  # (N, 128, 128, 3) uint8 RGB
     proprio: np.ndarray  # (N, 8) float32
     actions: np.ndarray  # (N, 7) float32 in [-1, 1]
     episode: np.ndarray  # (N,) int64 index into the per-episode lists
@@ -151,13 +152,15 @@ def read_episode_metadata(path: str | os.PathLike[str]) -> dict[str, str]:
 
 
 def load_demos(path: str | os.PathLike[str], *, tasks: Iterable[str] | None = None,
-               max_episodes_per_task: int | None = None) -> DemoArrays:
+               max_episodes_per_task: int | None = None, decode_images: bool = False) -> DemoArrays:
     """Load every demo file under `path` (a file, a suite dir, or a parent of several).
 
     `tasks` keeps only those task ids; `max_episodes_per_task` keeps the first (by file
-    name order) so many episodes of each task.  Images are decoded from the stored JPEGs
-    straight into arrays preallocated from the files' step counts, so the peak memory is the
-    result's size (720 episodes: ≈ 7.5 GB), not twice it.
+    name order) so many episodes of each task.  Images stay JPEG bytes (`JpegFrames`, decoded
+    when indexed: 720 episodes ≈ 0.4 GB); the first image of each camera and file is decoded here
+    to check its size, and a later undecodable one raises DemoFormatError naming its file and
+    step when it is read.  `decode_images` decodes every image now instead, into arrays
+    preallocated from the files' step counts (720 episodes: ≈ 7.5 GB), checking them all.
     """
     from common.mcap_log import iter_messages
 
@@ -184,6 +187,7 @@ def load_demos(path: str | os.PathLike[str], *, tasks: Iterable[str] | None = No
     total = sum(steps for _, _, steps in chosen)
     size = None  # image size, from the first image read
     av = wr = None
+    jpegs = {TOPIC_AGENTVIEW: JpegFramesBuilder(TOPIC_AGENTVIEW, total), TOPIC_WRIST: JpegFramesBuilder(TOPIC_WRIST, total)}
     pr = np.empty((total, 8), np.float32)
     ac = np.empty((total, 7), np.float32)
     episode = np.empty(total, np.int64)
@@ -201,22 +205,27 @@ def load_demos(path: str | os.PathLike[str], *, tasks: Iterable[str] | None = No
                 raise DemoFormatError(f"{file}: {msg.topic} step {msg.sequence} out of order")
             if n >= steps:
                 raise DemoFormatError(f"{file}: more than the {steps} steps its metadata declares on {msg.topic}")
-            try:
-                value = decode_jpeg(msg.value) if msg.kind == "image" else msg.value
-            except WireValueError as exc:
-                raise DemoFormatError(f"{file}: {msg.topic} step {msg.sequence}: {exc}") from exc
             row = offset + n
             if msg.kind == "image":
-                if av is None or wr is None:
-                    size = value.shape
-                    av = np.empty((total, *size), np.uint8)
-                    wr = np.empty((total, *size), np.uint8)
-                if value.shape != size:
-                    raise DemoFormatError(f"{file}: {msg.topic} step {n} image {value.shape}, expected {size}")
-                (av if msg.topic == TOPIC_AGENTVIEW else wr)[row] = value
+                if decode_images or n == 0:
+                    try:
+                        value = decode_jpeg(msg.value)
+                    except WireValueError as exc:
+                        raise DemoFormatError(f"{file}: {msg.topic} step {msg.sequence}: {exc}") from exc
+                    if size is None:
+                        size = value.shape
+                        if decode_images:
+                            av = np.empty((total, *size), np.uint8)
+                            wr = np.empty((total, *size), np.uint8)
+                    if value.shape != size:
+                        raise DemoFormatError(f"{file}: {msg.topic} step {n} image {value.shape}, expected {size}")
+                if decode_images:
+                    (av if msg.topic == TOPIC_AGENTVIEW else wr)[row] = value  # type: ignore[index]
+                else:
+                    jpegs[msg.topic].add(msg.value, str(file), n)
             else:
                 target = pr if msg.topic == TOPIC_PROPRIO else ac
-                arr = np.asarray(value, np.float32)
+                arr = np.asarray(msg.value, np.float32)
                 if arr.shape != target.shape[1:]:
                     raise DemoFormatError(f"{file}: {msg.topic} step {n} has shape {arr.shape}, "
                                           f"expected {target.shape[1:]}")
@@ -231,6 +240,9 @@ def load_demos(path: str | os.PathLike[str], *, tasks: Iterable[str] | None = No
         instructions.append(meta["instruction"])
         seeds.append(int(meta["seed"]))
         suites.append(meta["suite"])
+    assert size is not None
+    if not decode_images:
+        av, wr = (jpegs[t].build(size) for t in (TOPIC_AGENTVIEW, TOPIC_WRIST))
     assert av is not None and wr is not None
     return DemoArrays(agentview=av, wrist=wr, proprio=pr, actions=ac, episode=episode, step=step,
                       task_id=task_ids, instruction=instructions, seed=seeds, suite=suites)
