@@ -35,6 +35,7 @@ def _diagnose(args: argparse.Namespace) -> int:
     from evaluation.diagnose import diagnose, table_markdown, write_diagnostics
     from evaluation.errors import EvalConfigError, EvaluationError
     from policy.errors import PolicyError
+    from sim.errors import SimError
 
     torch.set_num_threads(args.threads)
     try:
@@ -68,7 +69,7 @@ def _diagnose(args: argparse.Namespace) -> int:
 
             publish(Path(args.update_doc), {"diagnose-table": (Path(args.out) / "diag_table.md").read_text()},
                     [Path(args.out) / f for f in files if f.endswith(".png")], "diagnose")
-    except (EvaluationError, PolicyError, ValueError, OSError) as exc:
+    except (EvaluationError, PolicyError, SimError, ValueError, OSError) as exc:
         print(f"cloudedge eval diagnose: {exc}", file=sys.stderr)
         return 2
     if args.json:

@@ -35,6 +35,7 @@ def _train_vlash(args: argparse.Namespace) -> int:
     from evaluation.errors import EvaluationError
     from evaluation.vlash import VlashConfig, train_vlash
     from policy.errors import PolicyError
+    from sim.errors import SimError
 
     torch.set_num_threads(args.threads)
     try:
@@ -50,7 +51,7 @@ def _train_vlash(args: argparse.Namespace) -> int:
         meta = train_vlash(Path(args.init), demos, Path(args.out), cfg,
                            Path(args.cache_dir) if args.cache_dir else None, progress=not args.no_progress,
                            demos_path=f"{args.demos} (max {n or 'all'} episodes/task)")
-    except (EvaluationError, PolicyError, OSError) as exc:
+    except (EvaluationError, PolicyError, SimError, OSError) as exc:
         print(f"cloudedge eval train-vlash: {exc}", file=sys.stderr)
         return 2
     if args.json:

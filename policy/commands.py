@@ -10,6 +10,7 @@ import sys
 from pathlib import Path
 
 from policy.config import CAMERAS, EDGE_FEATURES
+from sim.errors import SimError
 
 logger = logging.getLogger(__name__)
 
@@ -188,7 +189,7 @@ def _train(args: argparse.Namespace) -> int:
             result = offline_eval([outs[c.name] for c in cfgs], data)
             (root / "offline_eval.json").write_text(json.dumps(result, indent=1))
             summaries["offline_eval"] = result
-    except PolicyError as exc:
+    except (PolicyError, SimError) as exc:  # SimError: a demo file that does not parse
         print(f"cloudedge train: {exc}", file=sys.stderr)
         return 2
     if args.json:
@@ -223,7 +224,7 @@ def _offline_eval(args: argparse.Namespace) -> int:
         data = prepare_data(demos, cfgs, holdouts.pop(), Path(args.cache_dir) if args.cache_dir else None)
         result = offline_eval([Path(c) for c in args.checkpoints], data, delays, args.max_states,
                               current_proprio=args.current_proprio)
-    except (PolicyError, ValueError) as exc:
+    except (PolicyError, SimError, ValueError) as exc:
         print(f"cloudedge policy offline-eval: {exc}", file=sys.stderr)
         return 2
     if args.json:
@@ -259,7 +260,7 @@ def _cache(args: argparse.Namespace) -> int:
             return 2
         cache = build_cache(demos, variants, variants, cameras=cameras,
                             root=Path(args.cache_dir) if args.cache_dir else None)
-    except PolicyError as exc:
+    except (PolicyError, SimError) as exc:
         print(f"cloudedge policy cache: {exc}", file=sys.stderr)
         return 2
     print(f"cached {len(demos.actions)} frames of {len(demos.instruction)} episodes for {variants} in {cache.path}")

@@ -69,7 +69,7 @@ class JpegFrames:
 
     def _decode(self, i: int, out: np.ndarray) -> None:
         try:
-            out[...] = decode_jpeg(self._blob[self._offsets[i]:self._offsets[i + 1]], expect_hw=self._hw)
+            out[...] = decode_jpeg(self.jpeg(i), expect_hw=self._hw)
         except WireValueError as exc:
             raise DemoFormatError(f"{self._sources[self._row_source[i]]}: {self._topic} step {self._steps[i]}: "
                                   f"{exc}") from exc

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -58,3 +60,13 @@ def test_a_corrupt_image_fails_at_load_when_decoding_and_on_read_when_lazy(tmp_p
     write_episode(tmp_path / "seed_000007.mcap", _episode(7, 6, bad_step=0))
     with pytest.raises(DemoFormatError, match="wrist step 0"):  # a file's first image is checked at load
         load_demos(tmp_path)
+
+
+def test_train_cli_names_the_bad_image_instead_of_a_traceback(tmp_path: Path) -> None:
+    write_episode(tmp_path / "demos" / "t" / "seed_000003.mcap", _episode(3, 12, bad_step=8))
+    proc = subprocess.run([sys.executable, "-m", "cloudedge", "train", "--config", "single_path", "--steps", "1",
+                           "--demos", str(tmp_path / "demos"), "--cache-dir", str(tmp_path / "cache"),
+                           "--out", str(tmp_path / "out"), "--no-progress"],
+                          capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 2, proc.stderr[-2000:]
+    assert "seed_000003.mcap: wrist step 8" in proc.stderr and "Traceback" not in proc.stderr
