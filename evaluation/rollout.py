@@ -4,8 +4,8 @@ A `PolicyRunner` holds one checkpoint's model, its frozen image trunk / edge enc
 instruction embeddings.  `run_episodes` steps up to `n_envs` episodes in lock-step; per step it
 batches every frozen-trunk pass and every backbone/head pass across the episodes.  Backbone and
 head passes go in blocks of a fixed number of rows (`MODEL_BLOCK_ROWS`), so an episode's actions do
-not depend on which episodes share its batch: a re-run reproduces every episode bit for bit,
-whatever the sweep plan, worker count or envs per worker.
+not depend on which episodes share its batch: at one torch thread (each sweep worker's), a re-run
+reproduces every episode bit for bit, whatever the sweep plan, worker count or envs per worker.
 
 Per episode a `FrameHistory` keeps the last d_max + 1 observations and, computed lazily and at most
 once per frame, the frame's camera images (`CameraFrame`: only frames some query reads are ever
@@ -71,8 +71,9 @@ def _channels_last(x: torch.Tensor) -> torch.Tensor:
 # with (≈ 1e-7 between 1 and 6 rows on this CPU's BLAS; not on the other rows' values or order), and a
 # borderline episode flips on that.  So these passes always see exactly this many rows, the last
 # block padded with copies of its first row.  6 = the sweep's default envs per worker: CloudEdge,
-# which queries in every slot at every step, pads nothing.  The frozen trunk's convolutions are
-# batch-invariant as they are (tested), so frame features are not padded.
+# which queries in every slot at every step, pads nothing.  At one torch thread the frozen trunk's
+# convolutions are batch-invariant as they are (tested end to end), so frame features are not
+# padded; at two, an image alone splits its work differently and differs by ≈ 1e-7.
 MODEL_BLOCK_ROWS = 6
 
 

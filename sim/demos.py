@@ -157,7 +157,7 @@ def load_demos(path: str | os.PathLike[str], *, tasks: Iterable[str] | None = No
 
     `tasks` keeps only those task ids; `max_episodes_per_task` keeps the first (by file
     name order) so many episodes of each task.  Images stay JPEG bytes (`JpegFrames`, decoded
-    when indexed: 720 episodes ≈ 0.4 GB); the first image of each camera and file is decoded here
+    when indexed: 720 episodes ≈ 0.64 GB); the first image of each camera and file is decoded here
     to check its size, and a later undecodable one raises DemoFormatError naming its file and
     step when it is read.  `decode_images` decodes every image now instead, into arrays
     preallocated from the files' step counts (720 episodes: ≈ 7.5 GB), checking them all.

@@ -1,9 +1,9 @@
 """`JpegFrames`: a demo set's camera images kept as their JPEG bytes, decoded when indexed.
 
-A decoded 128² RGB frame is 48 KB; its JPEG (quality 90) is ≈ 5 KB.  Training reads images only to
-build or check the frozen-feature cache, so `sim.demos.load_demos` keeps the bytes and lets the
-cache decode what it needs: 720 episodes then cost ≈ 0.4 GB instead of 7.5 GB, and a cache hit
-decodes only the frames its episode keys sample.
+A decoded 128² RGB frame is 48 KB; its JPEG (quality 90) is ≈ 4.3 KB.  Training reads images only
+to build or check the frozen-feature cache, so `sim.demos.load_demos` keeps the bytes and lets the
+cache decode what it needs: the 720 demo episodes' two cameras then cost 0.64 GB instead of
+7.5 GB, and a cache hit decodes only the frames its episode keys sample.
 
 Indexing follows numpy for the first axis (an int, a slice, an int array or a bool mask) and
 returns a fresh uint8 array; `np.asarray(frames)` decodes everything.
