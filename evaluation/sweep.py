@@ -161,16 +161,25 @@ def _check_versions(cfg: SweepConfig, store: ResultsStore) -> None:
 
 def _run_inline(groups: list[tuple[MethodSpec, list[EpisodeJob]]], cfg: SweepConfig,
                 record: Callable[[dict[str, Any]], None]) -> None:
+    import torch
+
     from evaluation.rollout import EnvPool, PolicyRunner, run_episodes
 
+    # the workers' thread count, so that in-process results are the workers' bit for bit
+    # (the trunk's batch-1 convolutions differ at two threads; evaluation/rollout.py)
+    threads = torch.get_num_threads()
+    torch.set_num_threads(int(os.environ.get("CLOUDEDGE_EVAL_THREADS", "1")))
     runners: dict[str, PolicyRunner] = {}
-    with EnvPool() as pool:
-        for m, jobs in groups:
-            if m.name not in runners:
-                runners.clear()
-                runners[m.name] = PolicyRunner(m)
-            for rec in run_episodes(runners[m.name], jobs, pool, cfg.envs_per_worker, cfg.max_steps):
-                record(rec)
+    try:
+        with EnvPool() as pool:
+            for m, jobs in groups:
+                if m.name not in runners:
+                    runners.clear()
+                    runners[m.name] = PolicyRunner(m)
+                for rec in run_episodes(runners[m.name], jobs, pool, cfg.envs_per_worker, cfg.max_steps):
+                    record(rec)
+    finally:
+        torch.set_num_threads(threads)
 
 
 class _Worker:
