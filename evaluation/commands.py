@@ -66,6 +66,9 @@ def _register_report(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--results", nargs="+", required=True, help="results dir(s) holding results.jsonl")
     p.add_argument("--out", default=None, help="output dir (default: the first results dir)")
     p.add_argument("--ablation-d-max", type=int, default=10, help="d_max of Table 2a (default 10)")
+    p.add_argument("--methods", default=None,
+                   help="comma-separated methods to report (default: every method in the results), e.g. to "
+                        "leave out one whose episodes are still running")
     p.add_argument("--update-doc", default=None, help="markdown file whose <!-- BEGIN/END PREFIX-* --> blocks to rewrite")
     p.add_argument("--doc-prefix", default="sweep", help="block name prefix in --update-doc (default sweep)")
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
@@ -150,6 +153,14 @@ def _report(args: argparse.Namespace) -> int:
             if not path.is_file():
                 raise _cli_error(f"--results {r}: no {RESULTS_FILE} there (run `cloudedge eval sweep` first)")
             records += list(read_records(path))
+        if args.methods is not None:
+            present = sorted({r["method"] for r in records})
+            wanted = _csv(args.methods) or []
+            unknown = [m for m in wanted if m not in present]
+            if unknown or not wanted:
+                raise _cli_error(f"--methods {args.methods!r}: {unknown or 'none given'} not in the results; "
+                                 f"valid: {present}")
+            records = [r for r in records if r["method"] in wanted]
         out = Path(args.out or args.results[0])
         rep = write_report(records, out, args.ablation_d_max)
         if args.update_doc:

@@ -38,3 +38,20 @@ def test_update_doc_rewrites_only_marked_blocks(tmp_path) -> None:
     doc.write_text("intro\n<!-- BEGIN a -->\nold\n<!-- END a -->\nkeep me\n")
     update_doc(doc, {"a": "new table", "missing": "x"})
     assert doc.read_text() == "intro\n<!-- BEGIN a -->\nnew table\n<!-- END a -->\nkeep me\n"
+
+
+def test_report_cli_methods_filter(tmp_path) -> None:
+    import json
+    import subprocess
+    import sys
+
+    from evaluation.store import RESULTS_FILE
+
+    recs = _recs("cloudedge", "spatial", 0, 0, [True, False]) + _recs("vlash", "spatial", 0, 0, [True])
+    (tmp_path / RESULTS_FILE).write_text("".join(json.dumps(r) + "\n" for r in recs))
+    base = [sys.executable, "-m", "cloudedge", "eval", "report", "--results", str(tmp_path), "--json"]
+    res = subprocess.run(base + ["--methods", "cloudedge"], capture_output=True, text=True, timeout=60)
+    assert res.returncode == 0, res.stderr[-2000:]
+    assert set(json.loads(res.stdout)["summary"]["curves"]) == {"cloudedge"}
+    bad = subprocess.run(base + ["--methods", "cloudedge,nope"], capture_output=True, text=True, timeout=60)
+    assert bad.returncode == 2 and "nope" in bad.stderr and "valid: ['cloudedge', 'vlash']" in bad.stderr
