@@ -77,6 +77,17 @@ def _channels_last(x: torch.Tensor) -> torch.Tensor:
 MODEL_BLOCK_ROWS = 6
 
 
+def eval_threads() -> int:
+    """Torch threads per rollout process: $CLOUDEDGE_EVAL_THREADS, default 1 (the value the
+    bit-for-bit reproducibility above holds at)."""
+    import os
+
+    raw = os.environ.get("CLOUDEDGE_EVAL_THREADS", "1")
+    if not raw.strip().isdigit() or int(raw) < 1:
+        raise EvalConfigError(f"CLOUDEDGE_EVAL_THREADS={raw!r}: expected an integer >= 1")
+    return int(raw)
+
+
 def in_blocks(fn: Callable[..., torch.Tensor], *batch: torch.Tensor | None,
               rows: int | None = MODEL_BLOCK_ROWS) -> torch.Tensor:
     """`fn(*batch)` computed in blocks of exactly `rows` rows (the last padded with copies of its first

@@ -110,6 +110,9 @@ def run_sweep(cfg: SweepConfig, out_dir: Path, progress: bool = True,
     """Run what the store in `out_dir` lacks.  Returns counts and wall time."""
     from tqdm import tqdm
 
+    from evaluation.rollout import eval_threads
+
+    eval_threads()  # a bad $CLOUDEDGE_EVAL_THREADS fails here, not in every worker
     out_dir.mkdir(parents=True, exist_ok=True)
     (out_dir / "sweep_config.json").write_text(json.dumps(cfg.to_dict(), indent=1))
     t0 = time.monotonic()
@@ -163,12 +166,12 @@ def _run_inline(groups: list[tuple[MethodSpec, list[EpisodeJob]]], cfg: SweepCon
                 record: Callable[[dict[str, Any]], None]) -> None:
     import torch
 
-    from evaluation.rollout import EnvPool, PolicyRunner, run_episodes
+    from evaluation.rollout import EnvPool, PolicyRunner, eval_threads, run_episodes
 
     # the workers' thread count, so that in-process results are the workers' bit for bit
     # (the trunk's batch-1 convolutions differ at two threads; evaluation/rollout.py)
     threads = torch.get_num_threads()
-    torch.set_num_threads(int(os.environ.get("CLOUDEDGE_EVAL_THREADS", "1")))
+    torch.set_num_threads(eval_threads())
     runners: dict[str, PolicyRunner] = {}
     try:
         with EnvPool() as pool:

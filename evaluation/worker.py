@@ -34,9 +34,10 @@ def main() -> int:
                         format="%(asctime)s worker %(process)d %(levelname)s %(name)s: %(message)s")
     import torch
 
-    torch.set_num_threads(int(os.environ.get("CLOUDEDGE_EVAL_THREADS", "1")))
     from evaluation.methods import MethodSpec
-    from evaluation.rollout import EnvPool, EpisodeJob, PolicyRunner, run_episodes
+    from evaluation.rollout import EnvPool, EpisodeJob, PolicyRunner, eval_threads, run_episodes
+
+    torch.set_num_threads(eval_threads())
 
     def send(msg: dict[str, Any]) -> None:
         out.write(json.dumps(msg) + "\n")

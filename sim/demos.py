@@ -187,7 +187,7 @@ def load_demos(path: str | os.PathLike[str], *, tasks: Iterable[str] | None = No
     total = sum(steps for _, _, steps in chosen)
     size = None  # image size, from the first image read
     av = wr = None
-    jpegs = {TOPIC_AGENTVIEW: JpegFramesBuilder(TOPIC_AGENTVIEW, total), TOPIC_WRIST: JpegFramesBuilder(TOPIC_WRIST, total)}
+    jpegs = {} if decode_images else {t: JpegFramesBuilder(t, total) for t in (TOPIC_AGENTVIEW, TOPIC_WRIST)}
     pr = np.empty((total, 8), np.float32)
     ac = np.empty((total, 7), np.float32)
     episode = np.empty(total, np.int64)

@@ -177,3 +177,16 @@ def test_an_episode_is_the_same_whatever_episodes_share_its_lock_step_batch(tiny
             assert [q["k"] for q in alone["trace"]] == [q["k"] for q in together[e]["trace"]]
             for q, r in zip(alone["trace"], together[e]["trace"], strict=True):
                 assert np.array_equal(q["h"], r["h"]) and np.array_equal(q["chunk"], r["chunk"]), (e, q["t"])
+
+
+def test_eval_threads_reads_the_environment_and_names_a_bad_value(monkeypatch) -> None:
+    from evaluation.rollout import eval_threads
+
+    monkeypatch.delenv("CLOUDEDGE_EVAL_THREADS", raising=False)
+    assert eval_threads() == 1
+    monkeypatch.setenv("CLOUDEDGE_EVAL_THREADS", "2")
+    assert eval_threads() == 2
+    for bad in ("two", "0", "-1", ""):
+        monkeypatch.setenv("CLOUDEDGE_EVAL_THREADS", bad)
+        with pytest.raises(EvalConfigError, match="CLOUDEDGE_EVAL_THREADS"):
+            eval_threads()
