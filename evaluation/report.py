@@ -177,6 +177,12 @@ def _plot_curves(summary: dict[str, Any], main: list[str], out_dir: Path, plt: A
     return p
 
 
+def bar_top_pct(values: Sequence[float]) -> float:
+    """Upper y limit of a percentage bar chart: 110, or room above the tallest bar when a value
+    exceeds 100 (normalised AUC and retention do for a method that succeeds more often delayed)."""
+    return max(110.0, 1.12 * max(values, default=0.0))
+
+
 def plot_all(summary: dict[str, Any], out_dir: Path, ablation_d_max: int = 10) -> list[Path]:
     """fig3_success_vs_dmax.png (when some method has a curve: two or more d_max), fig4_auc_retention.png,
     table2a_ablation.png (when ablations ran)."""
@@ -201,7 +207,8 @@ def plot_all(summary: dict[str, Any], out_dir: Path, ablation_d_max: int = 10) -
             ax.bar(range(len(have)), vals)
             ax.set_xticks(range(len(have)), labels, rotation=20, ha="right", fontsize=7)
             ax.set_title(title)
-            ax.set_ylim(0, 110)
+            ax.set_ylim(0, bar_top_pct(vals))
+            ax.axhline(100.0, color="grey", lw=0.6, ls="--")  # a method that does better delayed goes above
             for i, v in enumerate(vals):
                 ax.text(i, v + 2, f"{v:.1f}", ha="center", fontsize=7)
         fig.tight_layout()

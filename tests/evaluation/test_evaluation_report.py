@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from evaluation.report import summarise, table1_markdown, update_doc
+from evaluation.report import bar_top_pct, summarise, table1_markdown, update_doc
 
 
 def _recs(method: str, suite: str, d: int, seed: int, successes: list[bool]) -> list[dict]:
@@ -55,3 +55,11 @@ def test_report_cli_methods_filter(tmp_path) -> None:
     assert set(json.loads(res.stdout)["summary"]["curves"]) == {"cloudedge"}
     bad = subprocess.run(base + ["--methods", "cloudedge,nope"], capture_output=True, text=True, timeout=60)
     assert bad.returncode == 2 and "nope" in bad.stderr and "valid: ['cloudedge', 'vlash']" in bad.stderr
+
+
+def test_bar_top_leaves_room_above_values_over_100() -> None:
+    # retention / normalised AUC above 100 % (a method better delayed than synchronous) must not be
+    # clipped off the top of figure 4
+    assert bar_top_pct([34.4, 83.6]) == 110.0
+    assert bar_top_pct([]) == 110.0
+    assert bar_top_pct([46.9, 181.2]) > 181.2 + 5
