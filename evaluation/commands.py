@@ -143,7 +143,8 @@ def _sweep(args: argparse.Namespace) -> int:
 
 def _report(args: argparse.Namespace) -> int:
     from evaluation.errors import EvaluationError
-    from evaluation.report import ablation_markdown, curves_markdown, publish, table1_markdown, write_report
+    from evaluation.report import (ablation_markdown, curves_markdown, grasp_markdown, publish, table1_markdown,
+                                   write_report)
     from evaluation.store import RESULTS_FILE, read_records
 
     try:
@@ -167,7 +168,8 @@ def _report(args: argparse.Namespace) -> int:
             s = rep["summary"]
             pre = args.doc_prefix
             publish(Path(args.update_doc), {f"{pre}-table1": table1_markdown(s), f"{pre}-curves": curves_markdown(s),
-                                            f"{pre}-ablation": ablation_markdown(s, args.ablation_d_max)},
+                                            f"{pre}-ablation": ablation_markdown(s, args.ablation_d_max),
+                                            **({f"{pre}-grasp": grasp_markdown(s)} if s["grasp"] else {})},
                     [out / f for f in rep["files"] if f.endswith(".png")], pre)
     except (EvaluationError, _CliError, OSError) as exc:
         print(f"cloudedge eval report: {exc}", file=sys.stderr)
@@ -178,6 +180,9 @@ def _report(args: argparse.Namespace) -> int:
         print(table1_markdown(rep["summary"]))
         print()
         print(curves_markdown(rep["summary"]))
+        if rep["summary"]["grasp"]:
+            print()
+            print(grasp_markdown(rep["summary"]))
         print(f"wrote {', '.join(rep['files'])} to {out}")
     return 0
 

@@ -66,7 +66,59 @@ def summarise(records: Iterable[dict[str, Any]]) -> dict[str, Any]:
             curve["retention_pct"] = 100.0 * float(rel[-1])
             curve["retention_at_d_max"] = full[-1]
         curves[m] = curve
-    return {"cells": cells, "methods": methods, "curves": curves}
+    return {"cells": cells, "methods": methods, "curves": curves, "grasp": summarise_grasps(records)}
+
+
+def summarise_grasps(records: Iterable[dict[str, Any]]) -> list[dict[str, Any]]:
+    """Per (method, suite), over every d_max: how many episodes fell in each evaluation.grasp
+    category, and the median distance of the first close from the target in failed episodes.
+    Only records that carry a `grasp` summary (made since it exists) and whose first goal is a
+    pick (a push closes the gripper in the air on purpose) count."""
+    from evaluation.grasp import CATEGORIES, classify
+
+    groups: dict[tuple[str, str], list[dict[str, Any]]] = defaultdict(list)
+    for r in records:
+        g = r.get("grasp")
+        if g and g.get("goal") != "PushTo":
+            groups[(r["method"], r["suite"])].append(r)
+    rows = []
+    for (m, s), recs in groups.items():
+        counts = dict.fromkeys(CATEGORIES, 0)
+        misses = []
+        for r in recs:
+            counts[classify(bool(r["success"]), r["grasp"])] += 1
+            first = r["grasp"]["first_close"]
+            if not r["success"] and first is not None:
+                misses.append(first["target_xy_m"])
+        rows.append({"method": m, "suite": s, "episodes": len(recs), "d_max": sorted({int(r["d_max"]) for r in recs}),
+                     "counts": counts,
+                     "failed_first_close_median_cm": 100.0 * float(np.median(misses)) if misses else None})
+    order_m = _order({r["method"] for r in rows}, METHOD_ORDER)
+    order_s = _order({r["suite"] for r in rows}, SUITE_ORDER)
+    return sorted(rows, key=lambda r: (order_m.index(r["method"]), order_s.index(r["suite"])))
+
+
+def grasp_markdown(summary: dict[str, Any]) -> str:
+    """The first-grasp breakdown (summarise_grasps) as a markdown table; '' when no record has one."""
+    from evaluation.grasp import CATEGORIES, CATEGORY_LABELS
+
+    rows = summary.get("grasp") or []
+    if not rows:
+        return ""
+    head = ("| Method | suite | episodes | " + " | ".join(CATEGORY_LABELS[c] for c in CATEGORIES)
+            + " | failed: first close from target, median |")
+    lines = [head, "|" + "---|" * (len(CATEGORIES) + 4)]
+    for r in rows:
+        med = r["failed_first_close_median_cm"]
+        lines.append(f"| {LABELS.get(r['method'], r['method'])} | {r['suite']} | {r['episodes']} | "
+                     + " | ".join(str(r["counts"][c]) for c in CATEGORIES)
+                     + f" | {'–' if med is None else f'{med:.1f} cm'} |")
+    lines.append("")
+    lines.append("Episodes per category, pooled over d_max " + ", ".join(
+        sorted({str(d) for r in rows for d in r["d_max"]}, key=int)) + "; pick tasks only (a push closes the "
+        "gripper in the air on purpose), from the simulator's ground truth at the first close command "
+        "(evaluation/grasp.py).")
+    return "\n".join(lines)
 
 
 def write_csv(summary: dict[str, Any], path: Path) -> None:
@@ -243,6 +295,9 @@ def write_report(records: list[dict[str, Any]], out_dir: Path, ablation_d_max: i
     (out_dir / "table1.md").write_text(table1_markdown(summary) + "\n")
     (out_dir / "curves.md").write_text(curves_markdown(summary) + "\n")
     files = ["summary.csv", "summary.json", "table1.md", "curves.md"]
+    if summary["grasp"]:
+        (out_dir / "grasp.md").write_text(grasp_markdown(summary) + "\n")
+        files.append("grasp.md")
     if any(m.startswith("ablate_") for m in summary["methods"]):
         (out_dir / "ablation.md").write_text(ablation_markdown(summary, ablation_d_max) + "\n")
         files.append("ablation.md")

@@ -27,6 +27,7 @@ import torch
 
 from evaluation.delay import DelaySampler, env_seed, episode_rng
 from evaluation.errors import EvalConfigError
+from evaluation.grasp import GraspMonitor
 from evaluation.methods import MethodSpec
 from policy.efficientnet_lite import trunk_tokens
 from policy.inference import edge_embedding
@@ -298,6 +299,7 @@ class CameraEnv:
         self._renderer = mujoco.Renderer(self.env.model, size, size)
         self._scratch = mujoco.MjData(self.env.model)  # kinematics of the frame being drawn
         self.renders = 0  # camera images drawn (for tests and profiling)
+        self.grasp = GraspMonitor(self.env)  # ground-truth first-grasp statistics of the current episode
 
     @property
     def instruction(self) -> str:
@@ -323,10 +325,12 @@ class CameraEnv:
 
     def reset(self, seed: int) -> tuple[CameraFrame, dict[str, Any]]:
         obs, info = self.env.reset(seed)
+        self.grasp.reset()
         return self._frame(obs), info
 
     def step(self, action: np.ndarray) -> tuple[CameraFrame, float, bool, bool, dict[str, Any]]:
         obs, r, terminated, truncated, info = self.env.step(action)
+        self.grasp.observe(action)
         return self._frame(obs), r, terminated, truncated, info
 
     def close(self) -> None:
@@ -438,7 +442,8 @@ def run_episodes(runner: PolicyRunner, jobs: Iterable[EpisodeJob], pool: EnvPool
                    "mean_k": float(np.mean(s.ks)) if s.ks else 0.0, "queries": s.queries,
                    "wall_s": round(time.monotonic() - s.started, 3), "checkpoint": spec.checkpoint,
                    "model_version": runner.version, "weights_sha": runner.weights_sha,
-                   "block_rows": runner.block_rows}  # absent in records made before fixed blocks existed
+                   "block_rows": runner.block_rows,  # absent in records made before fixed blocks existed
+                   "grasp": s.env.grasp.summary()}  # evaluation.grasp; absent in records made before it
             if s.trace is not None:  # frames as plain dicts of what was read: a trace outlives the env
                 frozen: dict[int, dict[str, np.ndarray]] = {}
                 originals = [q[key] for q in s.trace for key in ("frame", "frame_t")]  # ids stay unique

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from evaluation.report import bar_top_pct, summarise, table1_markdown, update_doc
+from evaluation.report import bar_top_pct, grasp_markdown, summarise, table1_markdown, update_doc
 
 
 def _recs(method: str, suite: str, d: int, seed: int, successes: list[bool]) -> list[dict]:
@@ -63,3 +63,29 @@ def test_bar_top_leaves_room_above_values_over_100() -> None:
     assert bar_top_pct([34.4, 83.6]) == 110.0
     assert bar_top_pct([]) == 110.0
     assert bar_top_pct([46.9, 181.2]) > 181.2 + 5
+
+
+def test_grasp_breakdown_counts_pick_episodes_by_category() -> None:
+    def first(dist_m: float, nearest: str = "cube_a") -> dict:
+        return {"step": 3, "ee_m": [0.5, 0.0, 0.02], "target_xy_m": dist_m, "nearest": nearest}
+
+    def rec(success: bool, first_close, lift: float = 0.0, goal: str = "PlaceOn", d: int = 0) -> dict:
+        r = _recs("cloudedge", "spatial", d, 0, [success])[0]
+        r["grasp"] = {"target": "cube_a", "goal": goal, "closes": int(first_close is not None),
+                      "first_close": first_close, "target_lift_max_m": lift}
+        return r
+
+    recs = [rec(True, first(0.01), 0.15), rec(False, None), rec(False, first(0.05, "cube_b")),
+            rec(False, first(0.04), d=10), rec(False, first(0.08), d=10), rec(False, first(0.01)),
+            rec(False, first(0.01), 0.12),
+            rec(False, first(0.3), goal="PushTo"),  # a push: not counted
+            *_recs("cloudedge", "spatial", 0, 0, [False])]  # made before the grasp summary: not counted
+    rows = summarise(recs)["grasp"]
+    assert len(rows) == 1 and rows[0]["episodes"] == 7 and rows[0]["d_max"] == [0, 10]
+    assert rows[0]["counts"] == {"success": 1, "no_close": 1, "wrong_object": 1, "missed": 2, "closed_near": 1,
+                                 "lifted": 1}
+    # failed episodes with a close: 5, 4, 8, 1, 1 cm → median 4 cm
+    assert rows[0]["failed_first_close_median_cm"] == pytest.approx(4.0)
+    md = grasp_markdown(summarise(recs))
+    assert "| CloudEdge | spatial | 7 | 1 | 1 | 1 | 2 | 1 | 1 | 4.0 cm |" in md
+    assert grasp_markdown(summarise(_recs("cloudedge", "spatial", 0, 0, [True]))) == ""

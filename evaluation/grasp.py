@@ -1,0 +1,91 @@
+"""Where a closed-loop episode's first grasp went: the evaluator's failure diagnostic.
+
+A `GraspMonitor` watches one episode of a FrankaEnv from the simulator's ground truth, which the
+policy never sees: the first goal's object, where the end effector was when the policy first
+commanded the gripper closed (its distance to that object, and which movable object was nearest:
+the fixtures (bowl, plate, basket, box, zone) are not candidates), whether the object was ever
+lifted.  `classify` turns one episode's summary into the failure category the
+report tabulates (docs/results.md, "Where the grasps go")."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from sim.scene import FIXTURE_KINDS
+
+# An expert grasp closes with the EE within ~1 cm of the cube's centre; the policy's successful
+# first closes in the gate episodes were all within 2.3 cm.  Farther than this is a miss.
+NEAR_M = 0.025
+LIFTED_M = 0.05  # the target rose this far above its initial height: it was picked up
+
+# failure categories, in the order the report prints them
+CATEGORIES: tuple[str, ...] = ("success", "no_close", "wrong_object", "missed", "closed_near", "lifted")
+CATEGORY_LABELS: dict[str, str] = {
+    "success": "success",
+    "no_close": "never closed the gripper",
+    "wrong_object": "first close nearest another movable object",
+    "missed": f"first close > {NEAR_M * 100:.1f} cm from the target",
+    "closed_near": "first close near the target, never lifted it",
+    "lifted": "lifted the target, did not finish",
+}
+
+
+class GraspMonitor:
+    """Ground-truth grasp statistics of one episode (reset with the env, fed every executed action)."""
+
+    def __init__(self, env: Any) -> None:
+        """`env`: a sim.env.FrankaEnv (its task, world view and controller are read, never changed)."""
+        self._env = env
+        self._summary: dict[str, Any] = {}
+        self._open = True
+
+    def reset(self) -> None:
+        env = self._env
+        goal = env.task.goals[0]
+        self._target = goal.obj
+        self._z0 = float(env.world.pos(goal.obj)[2])
+        self._open = True
+        self._summary = {"target": goal.obj, "goal": type(goal).__name__, "closes": 0, "first_close": None,
+                         "target_lift_max_m": 0.0}
+
+    def observe(self, action: np.ndarray) -> None:
+        """After env.step(action): count close commands (grip ≥ 0 after an open one); at the first,
+        note the EE position's xy distance to every object; track the target's height."""
+        if not self._summary:
+            raise RuntimeError("GraspMonitor.observe before reset")
+        env, s = self._env, self._summary
+        world = env.world
+        closing = float(action[6]) >= 0.0
+        if closing and self._open:
+            s["closes"] += 1
+            if s["first_close"] is None:
+                ee = env.controller.ee_pose(env.data)[0]
+                dist = {o.name: float(np.linalg.norm(ee[:2] - world.pos(o.name)[:2]))
+                        for o in env.task.objects if o.kind not in FIXTURE_KINDS or o.name == self._target}
+                s["first_close"] = {"step": int(env.step_count), "ee_m": [round(float(v), 4) for v in ee],
+                                    "target_xy_m": round(dist[self._target], 4),
+                                    "nearest": min(dist, key=dist.__getitem__)}
+        self._open = not closing
+        lift = float(world.pos(self._target)[2]) - self._z0
+        s["target_lift_max_m"] = round(max(s["target_lift_max_m"], lift), 4)
+
+    def summary(self) -> dict[str, Any]:
+        return dict(self._summary)
+
+
+def classify(success: bool, grasp: dict[str, Any]) -> str:
+    """One of CATEGORIES for an episode record's `success` and `grasp` summary."""
+    if success:
+        return "success"
+    if grasp["target_lift_max_m"] >= LIFTED_M:
+        return "lifted"
+    first = grasp["first_close"]
+    if first is None:
+        return "no_close"
+    if first["nearest"] != grasp["target"]:
+        return "wrong_object"
+    if first["target_xy_m"] > NEAR_M:
+        return "missed"
+    return "closed_near"

@@ -1,0 +1,71 @@
+"""The first-grasp diagnostic: ground truth of where the gripper first closed, and the category."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from evaluation.grasp import CATEGORIES, LIFTED_M, NEAR_M, GraspMonitor, classify
+from evaluation.methods import MethodSpec
+from evaluation.rollout import CameraEnv, EnvPool, EpisodeJob, PolicyRunner, run_episodes
+from sim.expert import ScriptedExpert
+
+TASK = "spatial/pick_cube_left_of_bowl_onto_plate"
+
+
+def test_the_expert_closes_on_its_target_and_lifts_it() -> None:
+    env = CameraEnv(TASK)
+    try:
+        env.reset(0)
+        expert = ScriptedExpert(env.env)
+        target = env.env.task.goals[0].obj
+        rest = [o.name for o in env.env.task.objects if o.kind == "cube" and o.name != target]
+        info: dict = {}
+        for _ in range(env.max_steps):
+            _, _, terminated, truncated, info = env.step(np.clip(expert.act(), -1.0, 1.0))
+            if terminated or truncated:
+                break
+        g = env.grasp.summary()
+        assert info["success"]
+        assert g["target"] == target and g["goal"] == "PlaceOn" and g["closes"] >= 1
+        first = g["first_close"]
+        assert first["nearest"] == target and first["target_xy_m"] < NEAR_M and first["step"] > 0
+        assert g["target_lift_max_m"] >= LIFTED_M
+        assert classify(True, g) == "success" and classify(False, g) == "lifted"
+        assert rest  # the other red cube is a candidate for "nearest", the bowl and plate are not
+        env.reset(1)  # a new episode starts from nothing
+        assert env.grasp.summary()["first_close"] is None and env.grasp.summary()["closes"] == 0
+    finally:
+        env.close()
+
+
+def _g(first=None, lift=0.0, target="cube_a") -> dict:
+    return {"target": target, "goal": "PlaceOn", "closes": int(first is not None), "first_close": first,
+            "target_lift_max_m": lift}
+
+
+def test_classify_covers_every_category() -> None:
+    near = {"step": 5, "ee_m": [0, 0, 0], "target_xy_m": NEAR_M / 2, "nearest": "cube_a"}
+    far = dict(near, target_xy_m=NEAR_M * 2)
+    wrong = dict(far, nearest="cube_b")
+    got = [classify(True, _g(near, 0.2)), classify(False, _g()), classify(False, _g(wrong)),
+           classify(False, _g(far)), classify(False, _g(near)), classify(False, _g(far, LIFTED_M))]
+    assert got == list(CATEGORIES)
+
+
+def test_observe_before_reset_is_an_error() -> None:
+    env = CameraEnv(TASK)
+    try:
+        with pytest.raises(RuntimeError, match="before reset"):
+            GraspMonitor(env.env).observe(np.zeros(7))
+    finally:
+        env.close()
+
+
+def test_rollout_records_carry_the_grasp_summary(tiny_checkpoints) -> None:
+    runner = PolicyRunner(MethodSpec("ce", str(tiny_checkpoints["cloudedge"]), "vision"))
+    with EnvPool() as pool:
+        recs = list(run_episodes(runner, [EpisodeJob("spatial", TASK, 0, 0, 0)], pool, max_steps=4))
+    g = recs[0]["grasp"]
+    assert g["target"] == "cube_a" or g["target"] == "cube_b"
+    assert classify(recs[0]["success"], g) in CATEGORIES
