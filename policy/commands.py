@@ -43,6 +43,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                    help="override the held-out split: per task every N-th episode by seed (default 10)")
     p.add_argument("--lambda-max", type=float, default=None, metavar="LAMBDA",
                    help="stage 2: override λ_max of L = (1-λ) L_fresh + λ L_stale, in [0, 1] (preset: 0.5)")
+    p.add_argument("--waypoint-weight", type=float, default=None, metavar="W",
+                   help="stage 2: add W × the L1 of an auxiliary waypoint output read from z_t (the offset of the "
+                        "expert's next gripper-switch EE position from the current one; training only, "
+                        "docs/training.md). 0 / absent: off, as in the paper")
     p.add_argument("--backbone-cameras", default=None, metavar="CAMS",
                    help="override the cameras the cloud backbone sees, comma-separated from "
                         f"{','.join(CAMERAS)} (stage 2 must match its stage-1 checkpoint)")
@@ -145,6 +149,9 @@ def _train(args: argparse.Namespace) -> int:
                                     ("edge_cameras", args.edge_cameras)) if v is not None}
     if args.edge_feature is not None:
         model_overrides["edge_feature"] = args.edge_feature
+    if args.waypoint_weight is not None:
+        overrides["waypoint_weight"] = args.waypoint_weight
+        model_overrides["waypoint_aux"] = args.waypoint_weight > 0
     cfgs = []
     try:
         for i, name in enumerate(names):

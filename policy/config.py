@@ -80,6 +80,11 @@ class ModelConfig:
     spatial_keypoints: int = 0
     spatial_channels: int = 32  # conv width (a multiple of 16: GroupNorm(8) on half and full width)
     spatial_shift_px: int = 4  # training-time random shift augmentation, ±pixels
+    # Auxiliary waypoint output of the vision head (training only; inference ignores it): a linear
+    # map from the projected z_t to the offset of the expert's next waypoint (the EE position where
+    # its gripper command next flips) from the current EE position.  Trained with
+    # TrainConfig.waypoint_weight so that z_t's projection has to say where the target is.
+    waypoint_aux: bool = False
 
     def __post_init__(self) -> None:
         for name in ("chunk_len", "action_dim", "proprio_dim", "image_size_px", "d_model", "n_layers",
@@ -106,6 +111,9 @@ class ModelConfig:
             raise ConfigError(f"spatial_channels={self.spatial_channels} must be a positive multiple of 16")
         if not 0 <= self.spatial_shift_px < self.image_size_px // 2:
             raise ConfigError(f"spatial_shift_px={self.spatial_shift_px} must lie in [0, {self.image_size_px // 2})")
+        if self.waypoint_aux and not self.uses_edge_vision:
+            raise ConfigError("waypoint_aux=True needs the vision head with edge vision (head='vision', an "
+                              "edge_encoder and edge_cameras): the waypoint is read from z_t")
 
     @property
     def n_action_tokens(self) -> int:
@@ -138,6 +146,9 @@ class TrainConfig:
     seed: int = 0  # seeds torch and the sampler
     log_every: int = 25  # steps between loss log lines / progress-bar updates
     ckpt_every: int = 500  # steps between resumable checkpoints
+    # weight of the auxiliary waypoint L1 (model.waypoint_aux; offsets in units of WAYPOINT_SCALE_M)
+    # added to the action loss; 0 = off (paper-faithful)
+    waypoint_weight: float = 0.0
 
     def __post_init__(self) -> None:
         _check_choice("stage", self.stage, STAGES)
@@ -150,6 +161,11 @@ class TrainConfig:
             raise ConfigError(f"lambda_max={self.lambda_max} must lie in [0, 1]")
         if self.lambda_warmup_steps < 0 or self.lr_warmup_steps < 0:
             raise ConfigError("lambda_warmup_steps and lr_warmup_steps must be >= 0")
+        if self.waypoint_weight < 0:
+            raise ConfigError(f"waypoint_weight={self.waypoint_weight} must be >= 0")
+        if (self.waypoint_weight > 0) != self.model.waypoint_aux:
+            raise ConfigError(f"waypoint_weight={self.waypoint_weight} needs model.waypoint_aux="
+                              f"{self.waypoint_weight > 0} (got {self.model.waypoint_aux}); --waypoint-weight sets both")
         if self.stage == "single" and self.model.head != "single":
             raise ConfigError(f"stage='single' trains head='single', got model.head={self.model.head!r}")
         if self.stage == "dualpath" and self.model.lora_rank <= 0:

@@ -48,6 +48,26 @@ class EpisodeIndex:
         idx = frames[:, None] + np.arange(chunk_len)[None]
         return np.minimum(idx, self.episode_end(frames)[:, None])
 
+    def next_switch_indices(self, gripper: np.ndarray) -> np.ndarray:
+        """(N,) flat index, per frame t, of the first later frame of its episode whose gripper
+        command has the other sign (>= 0: close) than a_t's; the episode's last frame if none.
+        The expert's EE position there is its next waypoint: the grasp point before a close,
+        the release point before an open."""
+        gripper = np.asarray(gripper)
+        if gripper.shape != self.episode.shape:
+            raise DemoDataError(f"gripper: expected shape {self.episode.shape}, got {gripper.shape}")
+        closed = gripper >= 0
+        out = np.empty(len(closed), np.int64)
+        for start, length in zip(self.start, self.length):
+            if start < 0:
+                continue
+            nxt = start + length - 1  # no switch after the last frame: the episode end
+            for i in range(start + length - 1, start - 1, -1):
+                out[i] = nxt
+                if i > start and closed[i] != closed[i - 1]:
+                    nxt = i  # frames before i (with i-1's sign) switch at i
+        return out
+
     def stale_indices(self, frames: np.ndarray, window: int, rng: np.random.Generator
                       ) -> tuple[np.ndarray, np.ndarray]:
         """Paired delayed frames o_{t-d}, d ~ U{1, ..., W-1}, from the same episode.

@@ -10,6 +10,9 @@ from policy.backbone import TRUNK_CHANNELS, tokens_per_camera
 from policy.config import ModelConfig
 from policy.efficientnet_lite import HEAD_CHANNELS
 
+WAYPOINT_DIMS = 3  # x, y, z offset of the next waypoint from the current EE position
+WAYPOINT_SCALE_M = 0.1  # the auxiliary target is the offset divided by this (tabletop offsets: ≲ 3)
+
 
 class ResidualMLP(nn.Module):
     """in → hidden, n × [LayerNorm → Linear → GELU → Linear, + residual], LayerNorm → out (as OFT's MLPResNet)."""
@@ -67,6 +70,14 @@ class VisionAugmentedHead(nn.Module):
         self.proprio_proj = nn.Linear(cfg.proprio_dim, d) if cfg.edge_proprio else None
         n_in = d * (1 + (dv > 0) + cfg.edge_proprio)
         self.mlp = ResidualMLP(n_in, cfg.head_hidden, cfg.action_dim, cfg.head_blocks)
+        self.waypoint_proj = nn.Linear(d, WAYPOINT_DIMS) if cfg.waypoint_aux else None
+
+    def waypoint(self, z: torch.Tensor) -> torch.Tensor:
+        """Auxiliary output (training only): (B, 3) predicted offset of the next waypoint from the
+        current EE position, in units of WAYPOINT_SCALE_M, read linearly from the projected z_t."""
+        if self.waypoint_proj is None or self.z_proj is None:
+            raise ValueError("this head has no waypoint output (model.waypoint_aux=False)")
+        return self.waypoint_proj(self.z_proj(z))
 
     def forward(self, h: torch.Tensor, z: torch.Tensor | None = None,
                 proprio: torch.Tensor | None = None) -> torch.Tensor:

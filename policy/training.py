@@ -10,6 +10,7 @@ losses against the same normalised action chunk a_t..a_{t+T-1}; λ ramps linearl
 from __future__ import annotations
 
 import dataclasses
+import functools
 import json
 import logging
 import math
@@ -25,6 +26,7 @@ from policy.backbone import TokenBackbone
 from policy.checkpoint import load_checkpoint, save_checkpoint
 from policy.config import ModelConfig, TrainConfig, to_dict, train_config_from_dict
 from policy.episodes import EpisodeIndex, holdout_episodes
+from policy.heads import WAYPOINT_SCALE_M
 from policy.errors import CheckpointError, CheckpointMismatchError, ConfigError
 from policy.feature_cache import DemoArraysLike, FeatureCache, build_cache, fingerprint
 from policy.lora import apply_lora, freeze_all_but_lora
@@ -89,6 +91,11 @@ class TrainData:
     def heldout_frames(self) -> np.ndarray:
         return np.flatnonzero(self.heldout_episode[self.index.episode])
 
+    @functools.cached_property
+    def waypoint_frames(self) -> np.ndarray:
+        """(N,) per frame, the frame of the expert's next waypoint (EpisodeIndex.next_switch_indices)."""
+        return self.index.next_switch_indices(np.asarray(self.demos.actions[:, 6]))
+
 
 def prepare_data(demos: DemoArraysLike, model_cfgs: list[ModelConfig], holdout_every: int,
                  cache_root: Path | None = None, progress: bool = True,
@@ -134,6 +141,7 @@ class Batch:
     stale_frames: np.ndarray | None  # (B,) flat index of t-d
     images: torch.Tensor | None = None  # (B, n_cam, H, W, 3) uint8 backbone cameras of o_t (spatial pathway)
     stale_images: torch.Tensor | None = None  # the same for o_{t-d}
+    waypoint_m: torch.Tensor | None = None  # (B, 3) next waypoint − current EE position, metres (waypoint_aux)
 
 
 def make_batch(data: TrainData, cfg: ModelConfig, frames: np.ndarray, stale_frames: np.ndarray | None) -> Batch:
@@ -152,6 +160,12 @@ def make_batch(data: TrainData, cfg: ModelConfig, frames: np.ndarray, stale_fram
                                   "given this config)")
         return torch.from_numpy(np.stack([getattr(d, c)[f] for c in cfg.backbone_cameras], axis=1))
 
+    def waypoint(f: np.ndarray) -> torch.Tensor | None:
+        if not cfg.waypoint_aux:
+            return None
+        ee = np.asarray(d.proprio[:, :3])
+        return torch.from_numpy((ee[data.waypoint_frames[f]] - ee[f]).astype(np.float32))
+
     chunk = data.index.chunk_indices(frames, cfg.chunk_len)
     z = (torch.from_numpy(data.cache.edge_features(cfg.edge_encoder, cfg.edge_cameras, frames, cfg.edge_feature))
          if cfg.uses_edge_vision else None)
@@ -164,11 +178,23 @@ def make_batch(data: TrainData, cfg: ModelConfig, frames: np.ndarray, stale_fram
         stale_tokens=tok(stale_frames) if stale_frames is not None else None,
         stale_proprio=(torch.from_numpy(np.asarray(d.proprio[stale_frames], np.float32))
                        if stale_frames is not None else None),
-        frames=frames, stale_frames=stale_frames, images=raw(frames), stale_images=raw(stale_frames))
+        frames=frames, stale_frames=stale_frames, images=raw(frames), stale_images=raw(stale_frames),
+        waypoint_m=waypoint(frames))
 
 
-def forward_losses(model: PolicyModel, batch: Batch, lam: float) -> tuple[torch.Tensor, float, float]:
-    """Total loss and (L_fresh, L_stale) floats; single path if the batch has no stale frames."""
+def waypoint_loss(model: PolicyModel, batch: Batch) -> torch.Tensor:
+    """L1 of the vision head's auxiliary waypoint output against the batch's offsets, both in units
+    of WAYPOINT_SCALE_M."""
+    if batch.waypoint_m is None or batch.z is None:
+        raise ConfigError("waypoint_loss: the batch carries no waypoint offsets (model.waypoint_aux=False)")
+    return l1(model.head.waypoint(batch.z), batch.waypoint_m / WAYPOINT_SCALE_M)
+
+
+def forward_losses(model: PolicyModel, batch: Batch, lam: float, waypoint_weight: float = 0.0,
+                   extras: dict[str, float] | None = None) -> tuple[torch.Tensor, float, float]:
+    """Total loss and (L_fresh, L_stale) floats; single path if the batch has no stale frames.
+    With `waypoint_weight` > 0 the total adds that times `waypoint_loss` (dual path only), whose
+    value goes to `extras["l_waypoint"]` when a dict is given."""
     target = model.normalize_actions(batch.target)
     p_now = model.normalize_proprio(batch.proprio)
     if batch.stale_tokens is None:
@@ -185,6 +211,11 @@ def forward_losses(model: PolicyModel, batch: Batch, lam: float) -> tuple[torch.
     pred_fresh = model.act(h_fresh, batch.z, p_now)
     pred_stale = model.act(h_stale, batch.z, p_now)  # the same current z_t (and proprio) for both paths
     loss, l_f, l_s = dual_path_loss(pred_fresh, pred_stale, target, lam)
+    if waypoint_weight > 0:
+        l_w = waypoint_loss(model, batch)
+        loss = loss + waypoint_weight * l_w
+        if extras is not None:
+            extras["l_waypoint"] = float(l_w.detach())
     return loss, float(l_f.detach()), float(l_s.detach())
 
 
@@ -251,6 +282,7 @@ class Trainer:
         self.step = 0
         self.elapsed_s = 0.0
         self.recent: list[tuple[float, float, float]] = []  # (loss, L_fresh, L_stale) of recent steps
+        self.recent_waypoint: list[float] = []  # auxiliary waypoint L1 of recent steps (waypoint_weight > 0)
 
     # -- resumable state -------------------------------------------------------------------------
     def save_state(self) -> None:
@@ -269,6 +301,7 @@ class Trainer:
         tmp.replace(self.out_dir / STATE_TENSORS)
         state = {"step": self.step, "elapsed_s": self.elapsed_s, "train": to_dict(self.cfg),
                  "rng": self.rng.bit_generator.state, "recent": self.recent[-100:],
+                 "recent_waypoint": self.recent_waypoint[-100:],
                  "fingerprint": self.data.fingerprint, "init_from": self.init_from}
         (self.out_dir / STATE_JSON).write_text(json.dumps(state))
 
@@ -298,6 +331,7 @@ class Trainer:
         self.step = int(state["step"])
         self.elapsed_s = float(state["elapsed_s"])
         self.recent = [tuple(r) for r in state["recent"]]
+        self.recent_waypoint = [float(v) for v in state.get("recent_waypoint", [])]
         logger.info("resumed %s at step %d", self.out_dir, self.step)
 
     # -- loop --------------------------------------------------------------------------------------
@@ -314,7 +348,11 @@ class Trainer:
         for group in self.opt.param_groups:
             group["lr"] = lr_at(self.step, self.cfg)
         batch = self.sample()
-        loss, l_f, l_s = forward_losses(self.model, batch, lam)
+        extras: dict[str, float] = {}
+        loss, l_f, l_s = forward_losses(self.model, batch, lam, self.cfg.waypoint_weight, extras)
+        if "l_waypoint" in extras:
+            self.recent_waypoint.append(extras["l_waypoint"])
+            del self.recent_waypoint[:-100]
         self.opt.zero_grad(set_to_none=True)
         loss.backward()
         torch.nn.utils.clip_grad_norm_(self.params, 1.0)
@@ -347,8 +385,13 @@ class Trainer:
                     if dual:
                         post.update(fresh=f"{mean[1]:.4f}", stale=f"{mean[2]:.4f}", lam=f"{lam:.2f}")
                     bar.set_postfix(post)
+                    if self.recent_waypoint:
+                        post["waypoint"] = f"{np.mean(self.recent_waypoint[-self.cfg.log_every:]):.3f}"
+                        bar.set_postfix(post)
                     log.write(json.dumps({"step": self.step, "loss": mean[0], "l_fresh": mean[1],
                                           "l_stale": None if math.isnan(mean[2]) else mean[2],
+                                          **({"l_waypoint": float(np.mean(self.recent_waypoint[-self.cfg.log_every:]))}
+                                             if self.recent_waypoint else {}),
                                           "lambda": lam,
                                           "lr": lr_at(self.step - 1, self.cfg),
                                           "elapsed_s": round(self.elapsed_s, 1)}) + "\n")
@@ -371,6 +414,7 @@ class Trainer:
                 "steps": self.step, "train_time_s": round(self.elapsed_s, 1),
                 "final_loss_last100": float(final[0]), "final_l_fresh_last100": float(final[1]),
                 "final_l_stale_last100": None if math.isnan(final[2]) else float(final[2]),
+                **({"final_l_waypoint_last100": float(np.mean(self.recent_waypoint))} if self.recent_waypoint else {}),
                 "frames_total": int(len(d.index.episode)), "frames_train": int(len(d.train_frames)),
                 "episodes_total": int(len(d.heldout_episode)), "episodes_heldout": int(d.heldout_episode.sum()),
                 "trainable_params": int(sum(p.numel() for p in self.params)),

@@ -55,3 +55,15 @@ def test_holdout_takes_every_nth_episode_per_task_by_seed() -> None:
     held = holdout_episodes(tasks, seeds, 10)
     assert held[:10].sum() == 1 and held[0]  # task a: the largest seed (10) is rank 9
     assert held[10:].sum() == 2
+
+
+def test_next_switch_indices_point_at_the_next_gripper_flip_or_the_episode_end() -> None:
+    from policy.episodes import EpisodeIndex
+
+    ep = np.array([0] * 6 + [1] * 3)
+    step = np.r_[np.arange(6), np.arange(3)]
+    grip = np.array([-1, -1, 1, 1, -1, -1, 1, 1, 1.0])
+    idx = EpisodeIndex.from_arrays(ep, step)
+    np.testing.assert_array_equal(idx.next_switch_indices(grip), [2, 2, 4, 4, 5, 5, 8, 8, 8])
+    with pytest.raises(DemoDataError, match="gripper"):
+        idx.next_switch_indices(grip[:3])

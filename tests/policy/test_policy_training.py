@@ -209,3 +209,61 @@ def test_train_lambda_max_override_is_validated(tmp_path, capsys) -> None:
                                       "--demos", str(tmp_path / "absent")])
     assert args.handler(args) == 2
     assert "lambda_max=1.5 must lie in [0, 1]" in capsys.readouterr().err
+
+
+def _waypoint_cfg(weight: float = 0.25):
+    cfg = dataclasses.replace(preset("cloudedge"), steps=3, **STEPS)
+    return dataclasses.replace(cfg, waypoint_weight=weight,
+                               model=dataclasses.replace(cfg.model, waypoint_aux=weight > 0))
+
+
+def test_waypoint_batch_is_the_next_gripper_switch_offset(data, synthetic_demos) -> None:
+    cfg = _waypoint_cfg().model
+    frames = data.train_frames
+    batch = make_batch(data, cfg, frames, None)
+    d = synthetic_demos
+    ee, grip = np.asarray(d.proprio[:, :3]), np.asarray(d.actions[:, 6]) >= 0
+    for row, t in enumerate(frames):  # brute force: the first later frame of t's episode with the other sign
+        e = d.episode[t]
+        later = [j for j in range(t + 1, len(grip)) if d.episode[j] == e]
+        switch = next((j for j in later if grip[j] != grip[t]), later[-1] if later else t)
+        np.testing.assert_allclose(batch.waypoint_m[row].numpy(), ee[switch] - ee[t], atol=1e-6)
+    assert make_batch(data, preset("cloudedge").model, frames[:2], None).waypoint_m is None
+
+
+def test_waypoint_weight_trains_the_auxiliary_output_and_adds_to_the_loss(data, stage1, tmp_path) -> None:
+    from policy.training import forward_losses, waypoint_loss
+
+    trainer = Trainer(_waypoint_cfg(), data, tmp_path / "wp", init_from=stage1)
+    batch = trainer.sample()
+    extras: dict[str, float] = {}
+    total, l_f, l_s = forward_losses(trainer.model, batch, 0.5, 0.25, extras)
+    plain, _, _ = forward_losses(trainer.model, batch, 0.5)
+    aux = float(waypoint_loss(trainer.model, batch).detach())
+    assert extras["l_waypoint"] == pytest.approx(aux) and aux > 0
+    assert float(total.detach()) == pytest.approx(float(plain.detach()) + 0.25 * aux, rel=1e-5)
+    total.backward()
+    head = trainer.model.head
+    assert head.waypoint_proj.weight.grad is not None and head.waypoint_proj.weight.grad.abs().sum() > 0
+    summary = trainer.run(progress=False)
+    assert summary["summary"]["final_l_waypoint_last100"] > 0
+    log = [json.loads(line) for line in (tmp_path / "wp/train_log.jsonl").read_text().splitlines()]
+    assert all("l_waypoint" in r for r in log)
+    # the checkpoint loads and acts like any vision checkpoint (the waypoint output is training-only)
+    model, _ = load_checkpoint(tmp_path / "wp")
+    assert model.cfg.waypoint_aux and model.head.waypoint_proj is not None
+
+
+def test_waypoint_config_is_validated(tmp_path, capsys) -> None:
+    with pytest.raises(ConfigError, match="waypoint_aux"):
+        dataclasses.replace(preset("cloudedge"), waypoint_weight=0.25)  # model.waypoint_aux left False
+    with pytest.raises(ConfigError, match="needs the vision head"):
+        ModelConfig(head="single", waypoint_aux=True)
+    with pytest.raises(ConfigError, match="waypoint_weight=-1"):
+        _waypoint_cfg(-1.0)
+    from cloudedge.cli import build_parser
+
+    args = build_parser().parse_args(["train", "--config", "single_path", "--waypoint-weight", "0.25",
+                                      "--demos", str(tmp_path / "absent")])
+    assert args.handler(args) == 2
+    assert "needs the vision head" in capsys.readouterr().err
