@@ -71,6 +71,8 @@ def _register_report(sub: argparse._SubParsersAction) -> None:
                         "leave out one whose episodes are still running")
     p.add_argument("--update-doc", default=None, help="markdown file whose <!-- BEGIN/END PREFIX-* --> blocks to rewrite")
     p.add_argument("--doc-prefix", default="sweep", help="block name prefix in --update-doc (default sweep)")
+    p.add_argument("--no-doc-figures", action="store_true",
+                   help="with --update-doc: rewrite the tables only, do not copy the PNGs beside the doc")
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
     p.set_defaults(handler=_report)
 
@@ -170,7 +172,7 @@ def _report(args: argparse.Namespace) -> int:
             publish(Path(args.update_doc), {f"{pre}-table1": table1_markdown(s), f"{pre}-curves": curves_markdown(s),
                                             f"{pre}-ablation": ablation_markdown(s, args.ablation_d_max),
                                             **({f"{pre}-grasp": grasp_markdown(s)} if s["grasp"] else {})},
-                    [out / f for f in rep["files"] if f.endswith(".png")], pre)
+                    [] if args.no_doc_figures else [out / f for f in rep["files"] if f.endswith(".png")], pre)
     except (EvaluationError, _CliError, OSError) as exc:
         print(f"cloudedge eval report: {exc}", file=sys.stderr)
         return 2

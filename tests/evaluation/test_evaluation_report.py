@@ -55,6 +55,12 @@ def test_report_cli_methods_filter(tmp_path) -> None:
     assert set(json.loads(res.stdout)["summary"]["curves"]) == {"cloudedge"}
     bad = subprocess.run(base + ["--methods", "cloudedge,nope"], capture_output=True, text=True, timeout=60)
     assert bad.returncode == 2 and "nope" in bad.stderr and "valid: ['cloudedge', 'vlash']" in bad.stderr
+    doc = tmp_path / "doc.md"
+    doc.write_text("<!-- BEGIN x-curves -->\n<!-- END x-curves -->\n")
+    res = subprocess.run(base + ["--update-doc", str(doc), "--doc-prefix", "x", "--no-doc-figures",
+                                 "--out", str(tmp_path / "rep")], capture_output=True, text=True, timeout=60)
+    assert res.returncode == 0, res.stderr[-2000:]
+    assert "| CloudEdge |" in doc.read_text() and not (tmp_path / "results").exists()  # tables, no PNG copies
 
 
 def test_bar_top_leaves_room_above_values_over_100() -> None:

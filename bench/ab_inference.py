@@ -1,0 +1,89 @@
+"""Closed-loop A/B of inference-side variants of the shipped evaluator (an experiment, not a feature).
+
+Runs `cloudedge eval sweep ARGS...` in this process with one variant patched into the evaluator,
+so that a variant's effect on closed-loop success can be measured on exactly the episodes of a
+plain run (same env seeds and delay streams; the evaluator is bit-reproducible across plans at one
+torch thread).  Variants:
+
+  raw     the shipped evaluator, unchanged
+  jpeg    every camera image goes through a JPEG q90 round trip before the policy sees it, as the
+          demo images did in training (the evaluator otherwise feeds raw renders)
+  bin     the gripper command of every predicted chunk is binarised to ±1 (the expert's is ±1)
+  te      ACT-style temporal ensembling of the vision head's chunks: the executed action is the
+          weighted mean of the predictions for this step from the last chunk_len queries,
+          weight exp(−m·i) with i = 0 the oldest (ACT's m = 0.01; `te0.1` sets m = 0.1)
+
+Usage: .venv/bin/python bench/ab_inference.py VARIANT eval sweep --methods cloudedge \\
+           --ckpt cloudedge=checkpoints/cloudedge --suites spatial,goal --d-max 0,10 --episodes 5 \\
+           --seeds 0 --workers 0 --out runs/ab_VARIANT
+(`--workers 0` keeps the rollouts in this process, where the patch applies.)  Results:
+docs/training.md, "Closed-loop failures, measured".
+"""
+
+from __future__ import annotations
+
+import sys
+from typing import Any
+
+import numpy as np
+
+
+def patch(variant: str) -> None:
+    import evaluation.rollout as ro
+
+    if variant == "raw":
+        return
+    if variant == "jpeg":
+        from common.jpeg import decode_jpeg, encode_jpeg
+
+        render = ro.CameraEnv.render
+
+        def render_jpeg(self: Any, kinematics: Any, camera: str) -> np.ndarray:
+            return decode_jpeg(encode_jpeg(render(self, kinematics, camera), 90))
+
+        ro.CameraEnv.render = render_jpeg  # type: ignore[method-assign]
+        return
+    if variant == "bin":
+        act = ro.PolicyRunner.act
+
+        def act_binary(self: Any, *args: Any, **kwargs: Any) -> np.ndarray:
+            out = act(self, *args, **kwargs)
+            out[..., 6] = np.where(out[..., 6] >= 0, 1.0, -1.0)
+            return out
+
+        ro.PolicyRunner.act = act_binary  # type: ignore[method-assign]
+        return
+    if variant.startswith("te"):
+        m = float(variant[2:] or 0.01)
+        answer = ro._answer
+        history: dict[int, list[np.ndarray]] = {}  # id(slot) → its recent chunks, oldest first
+
+        def answer_ensembled(runner: Any, queries: list) -> None:
+            answer(runner, queries)
+            for slot, _, _ in queries:
+                if slot.t == 0:
+                    history[id(slot)] = []  # a new episode (slot ids may be reused)
+                buf = history.setdefault(id(slot), [])
+                buf.append(slot.chunk.copy())
+                del buf[:-len(slot.chunk)]
+                preds = np.stack([c[len(buf) - 1 - i] for i, c in enumerate(buf)])  # each chunk's entry for now
+                w = np.exp(-m * np.arange(len(preds)))
+                slot.chunk = ((w[:, None] * preds).sum(0) / w.sum())[None]
+
+        ro._answer = answer_ensembled  # type: ignore[assignment]
+        return
+    raise SystemExit(f"variant {variant!r} unknown; valid: raw, jpeg, bin, te[M]")
+
+
+def main(argv: list[str]) -> int:
+    if len(argv) < 2 or argv[0] in ("-h", "--help"):
+        print(__doc__)
+        return 0 if argv and argv[0] in ("-h", "--help") else 2
+    patch(argv[0])
+    from cloudedge.cli import main as cli
+
+    return cli(argv[1:])
+
+
+if __name__ == "__main__":
+    sys.exit(main(sys.argv[1:]))
