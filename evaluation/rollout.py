@@ -173,6 +173,9 @@ class PolicyRunner:
                 emaps = self.edge.trunk(_channels_last(self.edge.preprocess(torch.from_numpy(eimgs))))
                 per_cam.update({c: emaps[j * n:(j + 1) * n] for j, c in enumerate(own)})
             z = torch.cat([edge_embedding(self.edge, per_cam[c], self.cfg.edge_feature) for c in ecams], dim=1)
+            if self.cfg.edge_keypoints:  # + the head's trainable keypoints of the current edge images
+                kcams = self.cfg.edge_keypoint_cameras
+                z = self.model.edge_z(z, torch.from_numpy(np.stack([np.stack([f[c] for c in kcams]) for f in frames])))
         return [((tokens[i].numpy(), None if kp is None else kp[i].numpy()), None if z is None else z[i].numpy())
                 for i in range(n)]
 

@@ -47,6 +47,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                    help="stage 2: add W × the L1 of an auxiliary waypoint output read from z_t (the offset of the "
                         "expert's next gripper-switch EE position from the current one; training only, "
                         "docs/training.md). 0 / absent: off, as in the paper")
+    p.add_argument("--edge-keypoints", type=int, default=None, metavar="K",
+                   help="stage 2: give the vision head a trainable keypoint pathway (a small conv net with a "
+                        "spatial soft-argmax) on the raw current wrist image, K keypoints, trained end to end; "
+                        "0 / absent: off (docs/training.md)")
     p.add_argument("--backbone-cameras", default=None, metavar="CAMS",
                    help="override the cameras the cloud backbone sees, comma-separated from "
                         f"{','.join(CAMERAS)} (stage 2 must match its stage-1 checkpoint)")
@@ -149,6 +153,8 @@ def _train(args: argparse.Namespace) -> int:
                                     ("edge_cameras", args.edge_cameras)) if v is not None}
     if args.edge_feature is not None:
         model_overrides["edge_feature"] = args.edge_feature
+    if args.edge_keypoints is not None:
+        model_overrides["edge_keypoints"] = args.edge_keypoints
     if args.waypoint_weight is not None:
         overrides["waypoint_weight"] = args.waypoint_weight
         model_overrides["waypoint_aux"] = args.waypoint_weight > 0

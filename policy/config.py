@@ -85,6 +85,12 @@ class ModelConfig:
     # its gripper command next flips) from the current EE position.  Trained with
     # TrainConfig.waypoint_weight so that z_t's projection has to say where the target is.
     waypoint_aux: bool = False
+    # Trainable keypoint pathway of the vision head (off when 0): the SpatialKeypointNet of
+    # policy/spatial.py (spatial_channels wide, spatial_shift_px augmentation) on the raw current
+    # image of each of edge_keypoint_cameras → this many (x, y) keypoints per camera, projected
+    # beside z_t.  Trained end to end in stage 2 with the new head; the edge runs it every step.
+    edge_keypoints: int = 0
+    edge_keypoint_cameras: tuple[str, ...] = ("wrist",)  # a subset of edge_cameras (the close-up view)
 
     def __post_init__(self) -> None:
         for name in ("chunk_len", "action_dim", "proprio_dim", "image_size_px", "d_model", "n_layers",
@@ -111,6 +117,16 @@ class ModelConfig:
             raise ConfigError(f"spatial_channels={self.spatial_channels} must be a positive multiple of 16")
         if not 0 <= self.spatial_shift_px < self.image_size_px // 2:
             raise ConfigError(f"spatial_shift_px={self.spatial_shift_px} must lie in [0, {self.image_size_px // 2})")
+        if self.edge_keypoints < 0:
+            raise ConfigError(f"edge_keypoints={self.edge_keypoints} must be >= 0 (0 = off)")
+        if self.edge_keypoints and not self.uses_edge_vision:
+            raise ConfigError("edge_keypoints > 0 needs the vision head with edge vision (head='vision', an "
+                              "edge_encoder and edge_cameras): the keypoints come from the edge cameras' images")
+        if self.edge_keypoints:
+            for cam in self.edge_keypoint_cameras:
+                _check_choice("edge_keypoint_cameras", cam, self.edge_cameras)
+            if not self.edge_keypoint_cameras:
+                raise ConfigError("edge_keypoint_cameras must name at least one edge camera when edge_keypoints > 0")
         if self.waypoint_aux and not self.uses_edge_vision:
             raise ConfigError("waypoint_aux=True needs the vision head with edge vision (head='vision', an "
                               "edge_encoder and edge_cameras): the waypoint is read from z_t")

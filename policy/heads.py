@@ -3,12 +3,15 @@ Vision-Augmented Action Head g_φ(h, z_t).  Both output a normalised (B, T, A) a
 
 from __future__ import annotations
 
+import dataclasses
+
 import torch
 from torch import nn
 
 from policy.backbone import TRUNK_CHANNELS, tokens_per_camera
 from policy.config import ModelConfig
 from policy.efficientnet_lite import HEAD_CHANNELS
+from policy.spatial import SpatialKeypointNet
 
 WAYPOINT_DIMS = 3  # x, y, z offset of the next waypoint from the current EE position
 WAYPOINT_SCALE_M = 0.1  # the auxiliary target is the offset divided by this (tabletop offsets: ≲ 3)
@@ -56,6 +59,11 @@ def edge_feature_dim(cfg: ModelConfig) -> int:
     return HEAD_CHANNELS * len(cfg.edge_cameras)
 
 
+def edge_keypoint_dim(cfg: ModelConfig) -> int:
+    """Width of the trainable edge keypoints appended to z_t: (x, y) × K per keypoint camera (0: off)."""
+    return 2 * cfg.edge_keypoints * len(cfg.edge_keypoint_cameras) if cfg.uses_edge_vision else 0
+
+
 class VisionAugmentedHead(nn.Module):
     """g_φ(h, z_t): mean-pool h over the action-dimension axis → T per-step planning embeddings (B, T, D);
     project z_t into the same width D; concatenate (broadcast over T); residual MLP → (B, T, A).
@@ -68,16 +76,29 @@ class VisionAugmentedHead(nn.Module):
         dv = edge_feature_dim(cfg)
         self.z_proj = nn.Sequential(nn.LayerNorm(dv), nn.Linear(dv, d)) if dv else None
         self.proprio_proj = nn.Linear(cfg.proprio_dim, d) if cfg.edge_proprio else None
-        n_in = d * (1 + (dv > 0) + cfg.edge_proprio)
+        self.n_z = dv  # z_t columns from the frozen encoder; the rest (edge_keypoints) are keypoints
+        nk = edge_keypoint_dim(cfg)
+        self.keypoint_net = (SpatialKeypointNet(dataclasses.replace(cfg, spatial_keypoints=cfg.edge_keypoints))
+                             if nk else None)
+        self.keypoint_proj = nn.Linear(nk, d) if nk else None
+        n_in = d * (1 + (dv > 0) + cfg.edge_proprio + (nk > 0))
         self.mlp = ResidualMLP(n_in, cfg.head_hidden, cfg.action_dim, cfg.head_blocks)
         self.waypoint_proj = nn.Linear(d, WAYPOINT_DIMS) if cfg.waypoint_aux else None
+
+    def edge_keypoints(self, images_uint8: torch.Tensor) -> torch.Tensor:
+        """(B, n_cam, H, W, 3) uint8 current images of cfg.edge_keypoint_cameras → (B, n_cam·K·2) keypoints,
+        the columns `forward` expects after the encoder's in z."""
+        if self.keypoint_net is None:
+            raise ValueError("this head has no keypoint pathway (model.edge_keypoints=0)")
+        b, n = images_uint8.shape[:2]
+        return self.keypoint_net(images_uint8.reshape(b * n, *images_uint8.shape[2:])).reshape(b, -1)
 
     def waypoint(self, z: torch.Tensor) -> torch.Tensor:
         """Auxiliary output (training only): (B, 3) predicted offset of the next waypoint from the
         current EE position, in units of WAYPOINT_SCALE_M, read linearly from the projected z_t."""
         if self.waypoint_proj is None or self.z_proj is None:
             raise ValueError("this head has no waypoint output (model.waypoint_aux=False)")
-        return self.waypoint_proj(self.z_proj(z))
+        return self.waypoint_proj(self.z_proj(z[:, :self.n_z]))
 
     def forward(self, h: torch.Tensor, z: torch.Tensor | None = None,
                 proprio: torch.Tensor | None = None) -> torch.Tensor:
@@ -87,7 +108,12 @@ class VisionAugmentedHead(nn.Module):
         if self.z_proj is not None:
             if z is None:
                 raise ValueError("z (edge vision features) is required by this head")
-            parts.append(self.z_proj(z)[:, None].expand(b, t, -1))
+            parts.append(self.z_proj(z[:, :self.n_z])[:, None].expand(b, t, -1))
+            if self.keypoint_proj is not None:
+                if z.shape[1] != self.n_z + self.keypoint_proj.in_features:
+                    raise ValueError(f"z: expected {self.n_z} encoder + {self.keypoint_proj.in_features} keypoint "
+                                     f"columns, got {z.shape[1]} (append PolicyModel.edge_z's keypoints)")
+                parts.append(self.keypoint_proj(z[:, self.n_z:])[:, None].expand(b, t, -1))
         if self.proprio_proj is not None:
             if proprio is None:
                 raise ValueError("proprio is required by this head (edge_proprio=True)")

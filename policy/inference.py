@@ -164,6 +164,9 @@ class EdgePolicy:
                 batch.append(images[cam])
             x = self.encoder.preprocess(torch.from_numpy(np.ascontiguousarray(np.stack(batch))))
             z = edge_embedding(self.encoder, self.encoder.trunk(x), self.cfg.edge_feature).reshape(1, -1)
+            if self.cfg.edge_keypoints:
+                kp_images = np.stack([images[c] for c in self.cfg.edge_keypoint_cameras])
+                z = self.model.edge_z(z, torch.from_numpy(np.ascontiguousarray(kp_images))[None])
         p = None
         if self.cfg.edge_proprio:
             p = self.model.normalize_proprio(torch.from_numpy(np.asarray(proprio, np.float32))[None])

@@ -92,6 +92,15 @@ class PolicyModel(nn.Module):
             raise ConfigError("images: this backbone's spatial pathway needs its cameras' raw images")
         return self.backbone.keypoints(images_uint8)
 
+    def edge_z(self, z: torch.Tensor | None, images_uint8: torch.Tensor | None) -> torch.Tensor | None:
+        """z_t as the head takes it: the frozen encoder's columns, plus (cfg.edge_keypoints) the
+        head's trainable keypoints of cfg.edge_keypoint_cameras' current (B, n_cam, H, W, 3) uint8 images."""
+        if not self.cfg.edge_keypoints or z is None:
+            return z
+        if images_uint8 is None:
+            raise ConfigError("images: this head's keypoint pathway needs the edge cameras' raw current images")
+        return torch.cat([z, self.head.edge_keypoints(images_uint8)], dim=1)
+
     def encode(self, img_tokens: torch.Tensor, lang: torch.Tensor, proprio_norm: torch.Tensor,
                keypoints: torch.Tensor | None = None) -> torch.Tensor:
         """f_θ on cached/frozen inputs → h (B, L, D).  `lang`: raw sentence embeddings (B, 384);

@@ -26,9 +26,9 @@ from policy.backbone import TokenBackbone
 from policy.checkpoint import load_checkpoint, save_checkpoint
 from policy.config import ModelConfig, TrainConfig, to_dict, train_config_from_dict
 from policy.episodes import EpisodeIndex, holdout_episodes
-from policy.heads import WAYPOINT_SCALE_M
 from policy.errors import CheckpointError, CheckpointMismatchError, ConfigError
 from policy.feature_cache import DemoArraysLike, FeatureCache, build_cache, fingerprint
+from policy.heads import WAYPOINT_SCALE_M
 from policy.lora import apply_lora, freeze_all_but_lora
 from policy.model import STAT_BUFFERS, PolicyModel
 
@@ -122,7 +122,8 @@ def prepare_data(demos: DemoArraysLike, model_cfgs: list[ModelConfig], holdout_e
         raise ConfigError(f"holdout_every={holdout_every} leaves no training frames")
     fp = fingerprint(demos)
     if release_images:
-        keep = {c for m in model_cfgs if m.spatial_keypoints for c in m.backbone_cameras}
+        keep = ({c for m in model_cfgs if m.spatial_keypoints for c in m.backbone_cameras}
+                | {c for m in model_cfgs if m.edge_keypoints for c in m.edge_keypoint_cameras})
         demos = dataclasses.replace(demos, **{name: np.empty((0, *getattr(demos, name).shape[1:]), np.uint8)  # type: ignore[type-var]
                                               for name in ("agentview", "wrist") if name not in keep})
     return TrainData(demos, index, cache, held, train_frames, fp)
@@ -142,6 +143,7 @@ class Batch:
     images: torch.Tensor | None = None  # (B, n_cam, H, W, 3) uint8 backbone cameras of o_t (spatial pathway)
     stale_images: torch.Tensor | None = None  # the same for o_{t-d}
     waypoint_m: torch.Tensor | None = None  # (B, 3) next waypoint − current EE position, metres (waypoint_aux)
+    edge_images: torch.Tensor | None = None  # (B, n_cam, H, W, 3) uint8 edge_keypoint_cameras of o_t (edge_keypoints)
 
 
 def make_batch(data: TrainData, cfg: ModelConfig, frames: np.ndarray, stale_frames: np.ndarray | None) -> Batch:
@@ -151,20 +153,20 @@ def make_batch(data: TrainData, cfg: ModelConfig, frames: np.ndarray, stale_fram
     def tok(f: np.ndarray) -> torch.Tensor:
         return torch.from_numpy(data.cache.image_tokens(cfg.image_trunk, cfg.backbone_cameras, f))
 
-    def raw(f: np.ndarray | None) -> torch.Tensor | None:
-        if not cfg.spatial_keypoints or f is None:
+    def raw(f: np.ndarray | None, on: bool, cameras: tuple[str, ...], what: str) -> torch.Tensor | None:
+        """(B, n_cam, H, W, 3) uint8 images of `cameras` at frames f, for a pathway that reads raw pixels."""
+        if not on or f is None:
             return None
-        for c in cfg.backbone_cameras:
+        for c in cameras:
             if len(getattr(d, c)) == 0:
-                raise ConfigError(f"spatial_keypoints: the {c} images were released (prepare_data was not "
-                                  "given this config)")
-        return torch.from_numpy(np.stack([getattr(d, c)[f] for c in cfg.backbone_cameras], axis=1))
+                raise ConfigError(f"{what}: the {c} images were released (prepare_data was not given this config)")
+        return torch.from_numpy(np.stack([getattr(d, c)[f] for c in cameras], axis=1))
 
     def waypoint(f: np.ndarray) -> torch.Tensor | None:
         if not cfg.waypoint_aux:
             return None
-        ee = np.asarray(d.proprio[:, :3])
-        return torch.from_numpy((ee[data.waypoint_frames[f]] - ee[f]).astype(np.float32))
+        offset = np.asarray(d.proprio[data.waypoint_frames[f], :3]) - np.asarray(d.proprio[f, :3])
+        return torch.from_numpy(offset.astype(np.float32))
 
     chunk = data.index.chunk_indices(frames, cfg.chunk_len)
     z = (torch.from_numpy(data.cache.edge_features(cfg.edge_encoder, cfg.edge_cameras, frames, cfg.edge_feature))
@@ -178,8 +180,11 @@ def make_batch(data: TrainData, cfg: ModelConfig, frames: np.ndarray, stale_fram
         stale_tokens=tok(stale_frames) if stale_frames is not None else None,
         stale_proprio=(torch.from_numpy(np.asarray(d.proprio[stale_frames], np.float32))
                        if stale_frames is not None else None),
-        frames=frames, stale_frames=stale_frames, images=raw(frames), stale_images=raw(stale_frames),
-        waypoint_m=waypoint(frames))
+        frames=frames, stale_frames=stale_frames,
+        images=raw(frames, bool(cfg.spatial_keypoints), cfg.backbone_cameras, "spatial_keypoints"),
+        stale_images=raw(stale_frames, bool(cfg.spatial_keypoints), cfg.backbone_cameras, "spatial_keypoints"),
+        waypoint_m=waypoint(frames),
+        edge_images=raw(frames, bool(cfg.edge_keypoints), cfg.edge_keypoint_cameras, "edge_keypoints"))
 
 
 def waypoint_loss(model: PolicyModel, batch: Batch) -> torch.Tensor:
@@ -208,8 +213,9 @@ def forward_losses(model: PolicyModel, batch: Batch, lam: float, waypoint_weight
     h = model.encode(torch.cat([batch.tokens, batch.stale_tokens]), torch.cat([batch.lang, batch.lang]),
                      torch.cat([p_now, model.normalize_proprio(batch.stale_proprio)]), kp)
     h_fresh, h_stale = h.chunk(2)
-    pred_fresh = model.act(h_fresh, batch.z, p_now)
-    pred_stale = model.act(h_stale, batch.z, p_now)  # the same current z_t (and proprio) for both paths
+    z = model.edge_z(batch.z, batch.edge_images)  # + the head's trainable keypoints (edge_keypoints)
+    pred_fresh = model.act(h_fresh, z, p_now)
+    pred_stale = model.act(h_stale, z, p_now)  # the same current z_t (and proprio) for both paths
     loss, l_f, l_s = dual_path_loss(pred_fresh, pred_stale, target, lam)
     if waypoint_weight > 0:
         l_w = waypoint_loss(model, batch)
@@ -384,14 +390,14 @@ class Trainer:
                     post = {"loss": f"{mean[0]:.4f}"}
                     if dual:
                         post.update(fresh=f"{mean[1]:.4f}", stale=f"{mean[2]:.4f}", lam=f"{lam:.2f}")
+                    l_w = (float(np.mean(self.recent_waypoint[-self.cfg.log_every:]))
+                           if self.recent_waypoint else None)
+                    if l_w is not None:
+                        post["waypoint"] = f"{l_w:.3f}"
                     bar.set_postfix(post)
-                    if self.recent_waypoint:
-                        post["waypoint"] = f"{np.mean(self.recent_waypoint[-self.cfg.log_every:]):.3f}"
-                        bar.set_postfix(post)
                     log.write(json.dumps({"step": self.step, "loss": mean[0], "l_fresh": mean[1],
                                           "l_stale": None if math.isnan(mean[2]) else mean[2],
-                                          **({"l_waypoint": float(np.mean(self.recent_waypoint[-self.cfg.log_every:]))}
-                                             if self.recent_waypoint else {}),
+                                          **({"l_waypoint": l_w} if l_w is not None else {}),
                                           "lambda": lam,
                                           "lr": lr_at(self.step - 1, self.cfg),
                                           "elapsed_s": round(self.elapsed_s, 1)}) + "\n")

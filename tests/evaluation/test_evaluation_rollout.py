@@ -27,7 +27,8 @@ def _encode(ckpt, frame, proprio) -> np.ndarray:
                      ["put the toy bear into the box"], proprio[None])[0]
 
 
-@pytest.mark.parametrize("name", ["cloudedge", "cloudedge_agentview", "cloudedge_pooled", "cloudedge_spatial"])
+@pytest.mark.parametrize("name", ["cloudedge", "cloudedge_agentview", "cloudedge_pooled", "cloudedge_spatial",
+                                  "cloudedge_edge_keypoints"])
 def test_vision_head_uses_h_of_frame_t_minus_k(tiny_checkpoints, name) -> None:
     ckpt = tiny_checkpoints[name]
     recs = _trace(MethodSpec("ce", str(ckpt), "vision"), d_max=6, steps=10)

@@ -267,3 +267,59 @@ def test_waypoint_config_is_validated(tmp_path, capsys) -> None:
                                       "--demos", str(tmp_path / "absent")])
     assert args.handler(args) == 2
     assert "needs the vision head" in capsys.readouterr().err
+
+
+def _keypoint_cfg(k: int = 4):
+    cfg = dataclasses.replace(preset("cloudedge"), steps=3, **STEPS)
+    return dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, edge_keypoints=k))
+
+
+def test_edge_keypoints_train_end_to_end_and_the_edge_computes_them_alike(data, stage1, tmp_path,
+                                                                         synthetic_demos) -> None:
+    cfg = _keypoint_cfg()
+    trainer = Trainer(cfg, data, tmp_path / "kp", init_from=stage1)
+    batch = trainer.sample()
+    assert batch.edge_images.shape == (STEPS["batch_size"], 1, 128, 128, 3)  # the wrist of o_t (default camera)
+    from policy.training import forward_losses
+
+    loss, _, _ = forward_losses(trainer.model, batch, 0.5)
+    loss.backward()
+    net = trainer.model.head.keypoint_net
+    assert all(p.grad is not None and p.grad.abs().sum() > 0 for p in net.to_maps.parameters())
+    trainer.opt.zero_grad(set_to_none=True)
+    trainer.run(progress=False)
+    trained = trainer.model.eval()
+
+    edge = load_edge_policy(tmp_path / "kp")
+    backbone = load_cloud_backbone(tmp_path / "kp")
+    d = synthetic_demos
+    h = backbone.encode({"agentview": d.agentview[[7]]}, [d.instruction[0]], d.proprio[[7]])
+    got = edge.act(h[0], d.agentview[7], d.wrist[7], d.proprio[7])
+    with torch.inference_mode():
+        z = torch.from_numpy(data.cache.edge_features("lite0", cfg.model.edge_cameras, np.array([7]),
+                                                      cfg.model.edge_feature))
+        z = trained.edge_z(z, torch.from_numpy(d.wrist[[7]])[None])
+        assert z.shape[1] == 2 * 16 * 320 + 4 * 2  # two trunk maps + 4 wrist keypoints (x, y)
+        ref = trained.denormalize_actions(trained.act(torch.from_numpy(h), z, None))[0].numpy()
+        # the keypoints matter: other images give other keypoints and another chunk
+        z_other = trained.edge_z(z[:, :2 * 16 * 320], torch.from_numpy(d.wrist[[40]])[None])
+        other = trained.denormalize_actions(trained.act(torch.from_numpy(h), z_other, None))[0].numpy()
+        with pytest.raises(ValueError, match="keypoint"):
+            trained.act(torch.from_numpy(h), z[:, :2 * 16 * 320], None)  # z without the keypoint columns
+    np.testing.assert_allclose(got, ref, atol=1e-4)
+    assert np.abs(other - ref).max() > 1e-6
+
+
+def test_edge_keypoints_config_is_validated_and_release_keeps_the_edge_images(synthetic_demos,
+                                                                            policy_cache_root) -> None:
+    with pytest.raises(ConfigError, match="edge_keypoints=-1"):
+        dataclasses.replace(preset("cloudedge").model, edge_keypoints=-1)
+    with pytest.raises(ConfigError, match="edge_keypoints > 0 needs the vision head"):
+        ModelConfig(head="single", edge_keypoints=4)
+    m = _keypoint_cfg().model
+    light = prepare_data(synthetic_demos, [m], holdout_every=3, cache_root=policy_cache_root, progress=False,
+                         release_images=True)
+    assert len(light.demos.wrist) == len(synthetic_demos.actions) and len(light.demos.agentview) == 0
+    assert make_batch(light, m, light.train_frames[:2], None).edge_images.shape[1] == 1
+    with pytest.raises(ConfigError, match="edge_keypoint_cameras='thermal' is invalid"):
+        dataclasses.replace(m, edge_keypoint_cameras=("thermal",))
