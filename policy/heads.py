@@ -67,7 +67,9 @@ def edge_keypoint_dim(cfg: ModelConfig) -> int:
 class VisionAugmentedHead(nn.Module):
     """g_φ(h, z_t): mean-pool h over the action-dimension axis → T per-step planning embeddings (B, T, D);
     project z_t into the same width D; concatenate (broadcast over T); residual MLP → (B, T, A).
-    With `edge_proprio`, a projection of the current proprio is concatenated too (off by default)."""
+    With `edge_proprio`, a projection of the current proprio is concatenated too, and with
+    `edge_keypoints` a projection of the trainable wrist keypoints that PolicyModel.edge_z appends to
+    z_t (both off by default)."""
 
     def __init__(self, cfg: ModelConfig) -> None:
         super().__init__()
