@@ -112,9 +112,9 @@ def main(argv: list[str] | None = None) -> int:
         edge_stats = _time(lambda: edge.act(h16, av, wr, proprio), args.iters)
     head_stats = None
     if edge.encoder is not None:
-        from policy.heads import edge_feature_dim
+        from policy.heads import edge_feature_dim, edge_keypoint_dim
 
-        z = torch.zeros(1, edge_feature_dim(edge.cfg))
+        z = torch.zeros(1, edge_feature_dim(edge.cfg) + edge_keypoint_dim(edge.cfg))  # keypoints: made by edge_z
         ht = torch.from_numpy(h[:1])
 
         def head_only() -> None:
