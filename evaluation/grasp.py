@@ -15,8 +15,8 @@ import numpy as np
 
 from sim.scene import FIXTURE_KINDS
 
-# An expert grasp closes with the EE within ~1 cm of the cube's centre; the policy's successful
-# first closes in the gate episodes were all within 2.3 cm.  Farther than this is a miss.
+# The expert closes with the EE within ~1 cm of the cube's centre; the shipped policy's 20
+# successful picks in the 80 gate episodes first closed 0.5-2.5 cm from it.  Farther is a miss.
 NEAR_M = 0.025
 LIFTED_M = 0.05  # the target rose this far above its initial height: it was picked up
 
