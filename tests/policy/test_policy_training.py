@@ -165,14 +165,18 @@ def test_offline_eval_reports_per_delay_metrics(data, stage1, tmp_path) -> None:
         assert m["ratio_stale_max_over_fresh"] == pytest.approx(far["e_demo"] / zero["e_demo"])
 
 
-@pytest.mark.parametrize("flag", ["--backbone-cameras", "--edge-cameras"])
-def test_train_camera_override_is_validated_before_loading_demos(flag, tmp_path, capsys) -> None:
+def _train_cli_error(tmp_path: Path, capsys, *argv: str) -> str:
+    """Run `cloudedge train ARGV --demos <absent dir>`, assert it exits 2 before loading, return stderr."""
     from cloudedge.cli import build_parser
 
-    args = build_parser().parse_args(["train", "--config", "single_path", flag, "agentview,thermal",
-                                      "--demos", str(tmp_path / "absent")])
+    args = build_parser().parse_args(["train", *argv, "--demos", str(tmp_path / "absent")])
     assert args.handler(args) == 2
-    err = capsys.readouterr().err
+    return capsys.readouterr().err
+
+
+@pytest.mark.parametrize("flag", ["--backbone-cameras", "--edge-cameras"])
+def test_train_camera_override_is_validated_before_loading_demos(flag, tmp_path, capsys) -> None:
+    err = _train_cli_error(tmp_path, capsys, "--config", "single_path", flag, "agentview,thermal")
     field = flag[2:].replace("-", "_")
     assert f"{field}='thermal' is invalid" in err and "'wrist'" in err
 
@@ -203,12 +207,8 @@ def test_release_images_keeps_labels_and_cache_only(synthetic_demos, policy_cach
 
 
 def test_train_lambda_max_override_is_validated(tmp_path, capsys) -> None:
-    from cloudedge.cli import build_parser
-
-    args = build_parser().parse_args(["train", "--config", "cloudedge", "--lambda-max", "1.5",
-                                      "--demos", str(tmp_path / "absent")])
-    assert args.handler(args) == 2
-    assert "lambda_max=1.5 must lie in [0, 1]" in capsys.readouterr().err
+    assert "lambda_max=1.5 must lie in [0, 1]" in _train_cli_error(tmp_path, capsys, "--config", "cloudedge",
+                                                                   "--lambda-max", "1.5")
 
 
 def _waypoint_cfg(weight: float = 0.25):
@@ -261,12 +261,8 @@ def test_waypoint_config_is_validated(tmp_path, capsys) -> None:
         ModelConfig(head="single", waypoint_aux=True)
     with pytest.raises(ConfigError, match="waypoint_weight=-1"):
         _waypoint_cfg(-1.0)
-    from cloudedge.cli import build_parser
-
-    args = build_parser().parse_args(["train", "--config", "single_path", "--waypoint-weight", "0.25",
-                                      "--demos", str(tmp_path / "absent")])
-    assert args.handler(args) == 2
-    assert "needs the vision head" in capsys.readouterr().err
+    assert "needs the vision head" in _train_cli_error(tmp_path, capsys, "--config", "single_path",
+                                                       "--waypoint-weight", "0.25")
 
 
 def _keypoint_cfg(k: int = 4):
