@@ -104,24 +104,27 @@ DEFAULT_MAX_EPISODES_PER_TASK = 0  # all: the shipped checkpoints used every dem
 
 
 def _add_demo_args(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--demos", default="data/demos", help="demo dir (a suite dir or a parent of several)")
+    p.add_argument("--demos", nargs="+", default=["data/demos"], metavar="DIR",
+                   help="demo dir(s): a suite dir or a parent of several; several dirs are concatenated, "
+                        "e.g. clean demos and a chunk-labelled DART set (default data/demos)")
     p.add_argument("--max-episodes-per-task", type=int, default=DEFAULT_MAX_EPISODES_PER_TASK,
-                   help=f"use the first N episodes (by file name) of each task, 0 = all "
-                        f"(default {DEFAULT_MAX_EPISODES_PER_TASK})")
+                   help=f"use the first N episodes (by file name) of each task from each --demos dir, "
+                        f"0 = all (default {DEFAULT_MAX_EPISODES_PER_TASK})")
 
 
 def load_demo_arrays(args: argparse.Namespace):  # -> sim.demos.DemoArrays
     from policy.errors import DemoDataError
 
-    if not Path(args.demos).exists():
-        raise DemoDataError(f"--demos {args.demos}: no such directory (write demos with `cloudedge demos`)")
+    for path in args.demos:
+        if not Path(path).exists():
+            raise DemoDataError(f"--demos {path}: no such directory (write demos with `cloudedge demos`)")
     if args.max_episodes_per_task < 0:
         raise DemoDataError("--max-episodes-per-task must be >= 0")
     from sim.demos import load_demos
 
     demos = load_demos(args.demos, max_episodes_per_task=args.max_episodes_per_task or None)
     if len(demos.actions) == 0:
-        raise DemoDataError(f"--demos {args.demos}: no episodes found")
+        raise DemoDataError(f"--demos {' '.join(args.demos)}: no episodes found")
     return demos
 
 
@@ -191,7 +194,8 @@ def _train(args: argparse.Namespace) -> int:
                 stage1 = Path(cfg.init_from).name if cfg.init_from else ""
                 init = Path(args.init or (outs[stage1] if stage1 in outs else cfg.init_from))
             trainer = Trainer(cfg, data, outs[cfg.name], init_from=init,
-                              demos_path=f"{args.demos} (max {args.max_episodes_per_task or 'all'} episodes/task)")
+                              demos_path=f"{' '.join(args.demos)} (max {args.max_episodes_per_task or 'all'} "
+                                                         f"episodes/task)")
             if args.resume:
                 trainer.load_state()
             summaries[cfg.name] = summary = trainer.run(progress=not args.no_progress)

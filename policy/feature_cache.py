@@ -58,6 +58,7 @@ class DemoArraysLike(Protocol):
     instruction: list[str]
     seed: list[int]
     suite: list[str]
+    action_chunks: np.ndarray | None  # (N, H, 7) per-step chunk labels, or None: chunks from `actions`
 
 
 def default_cache_root() -> Path:
@@ -76,6 +77,9 @@ def validate_demos(d: DemoArraysLike) -> None:
             raise DemoDataError(f"{name} has shape {arr.shape}, expected {shape}")
         if dtype is not None and arr.dtype != dtype:
             raise DemoDataError(f"{name} has dtype {arr.dtype}, expected {np.dtype(dtype)}")
+    chunks = d.action_chunks
+    if chunks is not None and (chunks.ndim != 3 or chunks.shape[0] != n or chunks.shape[2] != 7 or chunks.shape[1] < 1):
+        raise DemoDataError(f"action_chunks has shape {chunks.shape}, expected ({n}, H, 7)")
     n_ep = int(np.max(d.episode)) + 1
     for name in ("task_id", "instruction", "seed"):
         if len(getattr(d, name)) < n_ep:
@@ -87,6 +91,8 @@ def fingerprint(d: DemoArraysLike) -> str:
     h = hashlib.sha256()
     for arr in (d.actions, d.episode, d.step, d.proprio):
         h.update(np.ascontiguousarray(arr).tobytes())
+    if d.action_chunks is not None:
+        h.update(np.ascontiguousarray(d.action_chunks).tobytes())
     stride = max(1, len(d.actions) // 64)
     h.update(np.ascontiguousarray(d.agentview[::stride]).tobytes())
     h.update(np.ascontiguousarray(d.wrist[::stride]).tobytes())

@@ -168,14 +168,20 @@ def make_batch(data: TrainData, cfg: ModelConfig, frames: np.ndarray, stale_fram
         offset = np.asarray(d.proprio[data.waypoint_frames[f], :3]) - np.asarray(d.proprio[f, :3])
         return torch.from_numpy(offset.astype(np.float32))
 
-    chunk = data.index.chunk_indices(frames, cfg.chunk_len)
+    if d.action_chunks is not None:  # per-step chunk labels (chunk-consistent DART demos)
+        if d.action_chunks.shape[1] < cfg.chunk_len:
+            raise ConfigError(f"the demos' chunk labels cover {d.action_chunks.shape[1]} steps, "
+                              f"fewer than chunk_len={cfg.chunk_len}")
+        target = np.asarray(d.action_chunks[frames, :cfg.chunk_len], np.float32)
+    else:
+        target = np.asarray(d.actions[data.index.chunk_indices(frames, cfg.chunk_len)], np.float32)
     z = (torch.from_numpy(data.cache.edge_features(cfg.edge_encoder, cfg.edge_cameras, frames, cfg.edge_feature))
          if cfg.uses_edge_vision else None)
     return Batch(
         tokens=tok(frames),
         proprio=torch.from_numpy(np.asarray(d.proprio[frames], np.float32)),
         lang=torch.from_numpy(data.cache.lang[data.index.episode[frames]].astype(np.float32)),
-        target=torch.from_numpy(np.asarray(d.actions[chunk], np.float32)),
+        target=torch.from_numpy(target),
         z=z,
         stale_tokens=tok(stale_frames) if stale_frames is not None else None,
         stale_proprio=(torch.from_numpy(np.asarray(d.proprio[stale_frames], np.float32))

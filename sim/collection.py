@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import itertools
+import json
 import logging
 import multiprocessing
 import os
@@ -17,7 +18,7 @@ import numpy as np
 from common.jpeg import DEFAULT_JPEG_QUALITY, encode_jpeg
 from sim.demos import EpisodeRecord, demo_files, episode_path, write_episode
 from sim.env import EnvConfig, FrankaEnv
-from sim.expert import ScriptedExpert, run_expert_episode
+from sim.expert import ScriptedExpert, expert_chunk, run_expert_episode
 
 logger = logging.getLogger(__name__)
 
@@ -38,6 +39,13 @@ class ActionNoise:
         if not 0.0 <= self.rho < 1.0:
             raise ValueError(f"action noise rho={self.rho} must lie in [0, 1)")
 
+    @property
+    def active(self) -> bool:
+        return self.sigma > 0
+
+    def describe(self) -> dict[str, Any]:
+        return {"kind": "ar1", "sigma": self.sigma, "rho": self.rho, "dims": list(self.dims)}
+
     def process(self, seed: int) -> "_NoiseProcess":
         return _NoiseProcess(self, np.random.default_rng([seed, 0xDA27]))
 
@@ -54,6 +62,69 @@ class _NoiseProcess:
         out = np.zeros(7)
         out[list(c.dims)] = self._state
         return out
+
+    def apply(self, action: np.ndarray) -> np.ndarray:
+        return np.clip(action + self.sample(), -1.0, 1.0)
+
+
+@dataclass(frozen=True)
+class DriftBursts:
+    """Off-path excursions of a few centimetres: at each step with probability `rate` (while
+    none is running) a burst of `steps_min..steps_max` steps starts, during which the executed
+    dx, dy are a constant random direction at `speed` (normalised; 1 = 15 mm/step) in place of
+    the expert's; dz, rotation and gripper stay the expert's.  A burst of 6 steps at 0.4 moves
+    the EE 3.6 cm sideways, the size of the closed-loop grasp misses (docs/training.md), which
+    additive per-step noise does not reach because the expert corrects it every step."""
+
+    rate: float = 0.0  # per-step probability of starting a burst
+    steps_min: int = 3
+    steps_max: int = 8
+    speed: float = 0.4
+
+    def __post_init__(self) -> None:
+        if not 0.0 <= self.rate <= 1.0:
+            raise ValueError(f"drift bursts rate={self.rate} must lie in [0, 1]")
+        if not 1 <= self.steps_min <= self.steps_max:
+            raise ValueError(f"drift bursts steps {self.steps_min}..{self.steps_max}: need 1 <= min <= max")
+        if not 0.0 < self.speed <= 1.0:
+            raise ValueError(f"drift bursts speed={self.speed} must lie in (0, 1]")
+
+    @property
+    def active(self) -> bool:
+        return self.rate > 0
+
+    def describe(self) -> dict[str, Any]:
+        return {"kind": "bursts", "rate": self.rate, "steps": [self.steps_min, self.steps_max], "speed": self.speed}
+
+    def process(self, seed: int) -> "_BurstProcess":
+        return _BurstProcess(self, np.random.default_rng([seed, 0xB0257]))
+
+
+class _BurstProcess:
+    def __init__(self, cfg: DriftBursts, rng: np.random.Generator) -> None:
+        self._cfg, self._rng = cfg, rng
+        self._left = 0
+        self._velocity = np.zeros(2)
+
+    @property
+    def in_burst(self) -> bool:
+        return self._left > 0
+
+    def apply(self, action: np.ndarray) -> np.ndarray:
+        c = self._cfg
+        if self._left == 0 and self._rng.random() < c.rate:
+            self._left = int(self._rng.integers(c.steps_min, c.steps_max + 1))
+            angle = self._rng.uniform(-np.pi, np.pi)
+            self._velocity = c.speed * np.array([np.cos(angle), np.sin(angle)])
+        if self._left == 0:
+            return action
+        self._left -= 1
+        out = np.array(action, dtype=np.float64)
+        out[:2] = self._velocity
+        return out
+
+
+Perturbation = ActionNoise | DriftBursts
 
 
 class EpisodeRunner:
@@ -74,22 +145,30 @@ class EpisodeRunner:
         self._envs.clear()
 
     def record_episode(self, task_id: str, seed: int, jpeg_quality: int,
-                       noise: ActionNoise | None = None) -> EpisodeRecord:
+                       noise: Perturbation | None = None, chunk_horizon: int = 0) -> EpisodeRecord:
         """Run the expert with rendering, keeping JPEG frames, proprio and actions per step.
-        With `noise`, the executed action is the expert's plus noise (DART) while the recorded
-        label stays the expert's clean action, so the demos show how to recover from errors."""
+        With `noise`, the executed action is the expert's perturbed (DART) while the recorded
+        label stays the expert's clean action, so the demos show how to recover from errors.
+        `chunk_horizon` H > 0 also records, per step, the (H, 7) actions the clean expert would
+        take from that state on (`expert_chunk`): a chunk label consistent with the state, where
+        the recorded continuation of a perturbed episode holds the expert's reactions to noise
+        that has not happened yet."""
+        if chunk_horizon < 0:
+            raise ValueError(f"chunk_horizon must be >= 0, got {chunk_horizon}")
         env = self.env(task_id)
         obs, info = env.reset(seed)
         expert = ScriptedExpert(env)
-        perturb = noise.process(seed) if noise is not None and noise.sigma > 0 else None
-        agentview, wrist, proprio, actions = [], [], [], []
+        perturb = noise.process(seed) if noise is not None and noise.active else None
+        agentview, wrist, proprio, actions, chunks = [], [], [], [], []
         while True:
+            if chunk_horizon:
+                chunks.append(expert_chunk(env, expert, chunk_horizon))
             action = np.clip(expert.act(), -1.0, 1.0)
             agentview.append(encode_jpeg(obs["agentview"], jpeg_quality))
             wrist.append(encode_jpeg(obs["wrist"], jpeg_quality))
             proprio.append(obs["proprio"])
             actions.append(action.astype(np.float32))
-            executed = action if perturb is None else np.clip(action + perturb.sample(), -1.0, 1.0)
+            executed = action if perturb is None else perturb.apply(action)
             obs, _, terminated, truncated, info = env.step(executed)
             if terminated or truncated:
                 break
@@ -97,8 +176,14 @@ class EpisodeRunner:
             task_id=task_id, instruction=env.instruction, seed=seed, control_hz=env.config.control_hz,
             agentview_jpeg=agentview, wrist_jpeg=wrist, proprio=np.stack(proprio).astype(np.float32),
             actions=np.stack(actions), success=bool(info["success"]), jpeg_quality=jpeg_quality,
-            image_size_px=env.config.image_size_px, action_noise=0.0 if noise is None else noise.sigma,
+            image_size_px=env.config.image_size_px, action_noise=_noise_std(noise),
+            perturbation="" if noise is None or not noise.active else json.dumps(noise.describe(), sort_keys=True),
+            action_chunks=np.stack(chunks) if chunk_horizon else None,
         )
+
+
+def _noise_std(noise: Perturbation | None) -> float:
+    return noise.sigma if isinstance(noise, ActionNoise) else 0.0
 
 
 _runner: EpisodeRunner | None = None  # the worker process's runner (set by _init_worker)
@@ -111,11 +196,11 @@ def _init_worker(render: bool, log_level: int) -> None:
     _runner = EpisodeRunner(render)
 
 
-def _demo_job(job: tuple[str, int, str, int, ActionNoise | None]) -> dict[str, Any]:
-    task_id, seed, out_dir, jpeg_quality, noise = job
+def _demo_job(job: tuple[str, int, str, int, Perturbation | None, int]) -> dict[str, Any]:
+    task_id, seed, out_dir, jpeg_quality, noise, chunk_horizon = job
     assert _runner is not None
     start = time.monotonic()
-    record = _runner.record_episode(task_id, seed, jpeg_quality, noise)
+    record = _runner.record_episode(task_id, seed, jpeg_quality, noise, chunk_horizon)
     path = ""
     if record.success:
         path = str(write_episode(episode_path(out_dir, task_id, seed), record))
@@ -180,9 +265,10 @@ def existing_seeds(out_dir: str | os.PathLike[str], task_id: str) -> set[int]:
 def collect_demos(task_ids: Sequence[str], episodes_per_task: int, out_dir: str | os.PathLike[str], *,
                   workers: int = 2, seed_start: int = 0, jpeg_quality: int = DEFAULT_JPEG_QUALITY,
                   max_attempts_per_task: int | None = None, progress: bool = True,
-                  noise: ActionNoise | None = None) -> dict[str, Any]:
+                  noise: Perturbation | None = None, chunk_horizon: int = 0) -> dict[str, Any]:
     """Write `episodes_per_task` successful expert episodes per task under out_dir.
     `noise`: perturb the executed actions (DART); the recorded actions stay the expert's.
+    `chunk_horizon` H > 0: also record each step's clean-expert chunk (EpisodeRunner.record_episode).
 
     Episodes already on disk count (so a larger run extends a smaller one).  Seeds run from
     `seed_start` upward, skipping seeds on disk; a failed expert episode is not written and
@@ -192,6 +278,8 @@ def collect_demos(task_ids: Sequence[str], episodes_per_task: int, out_dir: str 
         raise ValueError(f"episodes_per_task must be >= 1, got {episodes_per_task}")
     if workers < 1:
         raise ValueError(f"workers must be >= 1, got {workers}")
+    if chunk_horizon < 0:
+        raise ValueError(f"chunk_horizon must be >= 0, got {chunk_horizon}")
     Path(out_dir).mkdir(parents=True, exist_ok=True)
     limit = max_attempts_per_task if max_attempts_per_task is not None else 2 * episodes_per_task + 5
     summaries = {t: TaskDemoSummary(t) for t in task_ids}
@@ -218,7 +306,7 @@ def collect_demos(task_ids: Sequence[str], episodes_per_task: int, out_dir: str 
             per_task_jobs = []
             for task_id, s in summaries.items():
                 count = min(episodes_per_task - s.kept, limit - s.attempted)
-                per_task_jobs.append([(task_id, draw(task_id), str(out_dir), jpeg_quality, noise)
+                per_task_jobs.append([(task_id, draw(task_id), str(out_dir), jpeg_quality, noise, chunk_horizon)
                                       for _ in range(max(0, count))])
             # Interleave tasks round-robin so both workers share every task's load.
             jobs = [j for group in itertools.zip_longest(*per_task_jobs) for j in group if j is not None]
@@ -239,7 +327,8 @@ def collect_demos(task_ids: Sequence[str], episodes_per_task: int, out_dir: str 
     return {
         "out_dir": str(out_dir),
         "episodes_per_task": episodes_per_task,
-        "action_noise": None if noise is None else {"sigma": noise.sigma, "rho": noise.rho, "dims": list(noise.dims)},
+        "action_noise": None if noise is None else noise.describe(),
+        "chunk_horizon": chunk_horizon,
         "workers": workers,
         "wall_s": wall_s,
         "episodes_run": attempted,

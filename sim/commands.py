@@ -33,6 +33,18 @@ def _selected_tasks(args: argparse.Namespace) -> list[str]:
     return list(dict.fromkeys(ids))
 
 
+def _int_range(text: str) -> tuple[int, int]:
+    """'LO-HI' (or one number) as a pair of positive ints with LO <= HI."""
+    lo, _, hi = text.partition("-")
+    try:
+        pair = (int(lo), int(hi or lo))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r}: expected LO-HI, two positive integers such as 3-8") from None
+    if not 1 <= pair[0] <= pair[1]:
+        raise argparse.ArgumentTypeError(f"{text!r}: need 1 <= LO <= HI")
+    return pair
+
+
 def _add_selection(p: argparse.ArgumentParser) -> None:
     p.add_argument("--suite", action="append", choices=SUITE_CHOICES + ("all",),
                    help="task suite (repeatable; 'all' = every suite)")
@@ -45,15 +57,23 @@ def _add_selection(p: argparse.ArgumentParser) -> None:
 
 
 def _run_demos(args: argparse.Namespace) -> int:
-    from sim.collection import ActionNoise, collect_demos
+    from sim.collection import ActionNoise, DriftBursts, Perturbation, collect_demos
     from sim.errors import SimError
 
+    if args.action_noise > 0 and args.drift_bursts > 0:
+        print("error: --action-noise and --drift-bursts are two perturbations; give one of them", file=sys.stderr)
+        return 2
     try:
         task_ids = _selected_tasks(args)
-        noise = ActionNoise(sigma=args.action_noise, rho=args.noise_rho) if args.action_noise > 0 else None
+        noise: Perturbation | None = None
+        if args.action_noise > 0:
+            noise = ActionNoise(sigma=args.action_noise, rho=args.noise_rho)
+        elif args.drift_bursts > 0:
+            lo, hi = args.burst_steps
+            noise = DriftBursts(rate=args.drift_bursts, steps_min=lo, steps_max=hi, speed=args.burst_speed)
         report = collect_demos(task_ids, args.episodes, args.out, workers=args.workers,
                                seed_start=args.seed_start, jpeg_quality=args.jpeg_quality,
-                               progress=not args.no_progress, noise=noise)
+                               progress=not args.no_progress, noise=noise, chunk_horizon=args.chunk_labels)
     except SimError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
@@ -120,6 +140,19 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                         "clean labels (default 0 = clean demos)")
     p.add_argument("--noise-rho", type=bounded(float, 0, 1, hi_open=True), default=0.5, metavar="RHO",
                    help="step-to-step correlation of that noise, 0..<1 (default 0.5)")
+    p.add_argument("--drift-bursts", type=bounded(float, 0, 1), default=0.0, metavar="RATE",
+                   help="DART with excursions: per-step probability (0..1) of a burst in which the "
+                        "executed dx, dy are a constant random direction instead of the expert's "
+                        "(default 0 = none); pair it with --chunk-labels")
+    p.add_argument("--burst-steps", type=_int_range, default=(3, 8), metavar="LO-HI",
+                   help="length of a burst in control steps, drawn uniformly (default 3-8)")
+    p.add_argument("--burst-speed", type=bounded(float, 0, 1, lo_open=True), default=0.4, metavar="SPEED",
+                   help="normalised speed of a burst, 0..1 (1 = 15 mm per step; default 0.4)")
+    p.add_argument("--chunk-labels", type=bounded(int, 0, 64), default=0, metavar="H",
+                   help="also record, per step, the H actions the clean expert takes from that state "
+                        "(a noise-free look-ahead from a copy of the simulation), the chunk labels "
+                        "training uses for perturbed demos (0..64; default 0 = none; the policies' "
+                        "chunk is 8)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(handler=_run_demos)
 

@@ -171,6 +171,16 @@ class DeltaEEController:
         # Gripper: action -1 -> open (ctrl 1), +1 -> closed (ctrl 0).
         data.ctrl[self._gripper_id] = 0.5 * (1.0 - float(action[6]))
 
+    def state(self) -> tuple[np.ndarray, ...]:
+        """Copies of everything apply_action and set_servo_ramp carry between control steps."""
+        return (self.target_pos_m.copy(), self.target_rot.copy(), self._q_cmd_prev.copy(), self._q_cmd.copy())
+
+    def set_state(self, state: tuple[np.ndarray, ...]) -> None:
+        """Restore what state() returned (the arrays are copied again)."""
+        target_pos_m, target_rot, q_cmd_prev, q_cmd = state
+        self.target_pos_m, self.target_rot = target_pos_m.copy(), target_rot.copy()
+        self._q_cmd_prev, self._q_cmd = q_cmd_prev.copy(), q_cmd.copy()
+
     def set_servo_ramp(self, data: Any, fraction_of_period: float) -> None:
         """Servo set-points at a point of the control period (0 = its start, 1 = its end)."""
         alpha = min(1.0, fraction_of_period / self.config.ramp_fraction)

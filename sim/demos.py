@@ -12,11 +12,14 @@ sequence = t):
 | `agentview`  | image   | JPEG of the agent-view camera, observation at step t (RGB 128²) |
 | `wrist`      | image   | JPEG of the wrist camera, same instant                          |
 | `proprio`    | ndarray | float32 (8,): ee_pos_m (3), ee_rotvec (3), finger_pos_m (2)      |
-| `action`     | ndarray | float32 (7,): the normalised action the expert commanded after observation t (executed as is, or plus DART noise) |
+| `action`     | ndarray | float32 (7,): the normalised action the expert commanded after observation t (executed as is, or perturbed: DART) |
+| `action_chunk` | ndarray | float32 (H, 7), only in files recorded with a chunk horizon H: the actions the clean expert takes from the state of step t on (row 0 = `action`) |
 
 and one metadata record `episode` with string values: format_version, task_id, suite,
 instruction, seed, steps, success, control_hz, jpeg_quality, image_size_px, action_noise
-(std of the DART noise on the executed actions, "0.0" for clean demos; absent in older files).
+(std of the AR(1) DART noise on the executed actions, "0.0" for clean demos; absent in older
+files), perturbation (JSON of the perturbation, "" for none; absent in older files) and
+chunk_horizon (H, "0" without `action_chunk`; absent in older files).
 Only successful expert episodes are written.
 """
 
@@ -43,6 +46,7 @@ TOPIC_AGENTVIEW = "agentview"
 TOPIC_WRIST = "wrist"
 TOPIC_PROPRIO = "proprio"
 TOPIC_ACTION = "action"
+TOPIC_ACTION_CHUNK = "action_chunk"
 @dataclass(frozen=True)
 class EpisodeRecord:
     """One episode held in memory before it is written (images already JPEG)."""
@@ -58,7 +62,9 @@ class EpisodeRecord:
     success: bool
     jpeg_quality: int
     image_size_px: int
-    action_noise: float = 0.0  # std of the DART noise on the executed actions (labels are clean)
+    action_noise: float = 0.0  # std of the AR(1) DART noise on the executed actions (labels are clean)
+    perturbation: str = ""  # JSON description of the executed-action perturbation, "" for none
+    action_chunks: np.ndarray | None = None  # (T, H, 7) float32 clean-expert chunk per step, or None
 
     def __post_init__(self) -> None:
         steps = len(self.actions)
@@ -66,6 +72,13 @@ class EpisodeRecord:
             raise DemoFormatError("EpisodeRecord streams must all have one entry per step")
         if self.proprio.shape != (steps, 8) or self.actions.shape != (steps, 7):
             raise DemoFormatError(f"bad shapes: proprio {self.proprio.shape}, actions {self.actions.shape}")
+        if self.action_chunks is not None and (self.action_chunks.ndim != 3 or len(self.action_chunks) != steps
+                                               or self.action_chunks.shape[2] != 7 or self.action_chunks.shape[1] < 1):
+            raise DemoFormatError(f"bad shape: action_chunks {self.action_chunks.shape}, expected ({steps}, H, 7)")
+
+    @property
+    def chunk_horizon(self) -> int:
+        return 0 if self.action_chunks is None else int(self.action_chunks.shape[1])
 
 
 def episode_path(out_dir: str | os.PathLike[str], task_id: str, seed: int) -> Path:
@@ -94,6 +107,8 @@ def write_episode(path: str | os.PathLike[str], episode: EpisodeRecord) -> Path:
             "jpeg_quality": str(episode.jpeg_quality),
             "image_size_px": str(episode.image_size_px),
             "action_noise": repr(float(episode.action_noise)),
+            "perturbation": episode.perturbation,
+            "chunk_horizon": str(episode.chunk_horizon),
         }
     }
     with McapLogWriter(tmp, metadata=metadata, flush_interval_s=5.0) as writer:
@@ -103,6 +118,8 @@ def write_episode(path: str | os.PathLike[str], episode: EpisodeRecord) -> Path:
             writer.write_image(TOPIC_WRIST, episode.wrist_jpeg[t], frame_id="wrist", **stamp)
             writer.write_ndarray(TOPIC_PROPRIO, episode.proprio[t].astype(np.float32), **stamp)
             writer.write_ndarray(TOPIC_ACTION, episode.actions[t].astype(np.float32), **stamp)
+            if episode.action_chunks is not None:
+                writer.write_ndarray(TOPIC_ACTION_CHUNK, episode.action_chunks[t].astype(np.float32), **stamp)
     os.replace(tmp, path)
     return path
 
@@ -121,6 +138,10 @@ class DemoArrays:
     instruction: list[str]  # per episode
     seed: list[int]  # per episode
     suite: list[str]  # per episode
+    # (N, H, 7) float32: per step, the clean expert's actions from that state on, when any loaded
+    # file was recorded with a chunk horizon; the other files' rows are their own next H actions
+    # (the last repeating past the end), which is what the clean expert does there.  None otherwise.
+    action_chunks: np.ndarray | None = None
 
     @property
     def num_episodes(self) -> int:
@@ -151,12 +172,16 @@ def read_episode_metadata(path: str | os.PathLike[str]) -> dict[str, str]:
     return meta
 
 
-def load_demos(path: str | os.PathLike[str], *, tasks: Iterable[str] | None = None,
-               max_episodes_per_task: int | None = None, decode_images: bool = False) -> DemoArrays:
-    """Load every demo file under `path` (a file, a suite dir, or a parent of several).
+def load_demos(path: str | os.PathLike[str] | Sequence[str | os.PathLike[str]], *,
+               tasks: Iterable[str] | None = None, max_episodes_per_task: int | None = None,
+               decode_images: bool = False) -> DemoArrays:
+    """Load every demo file under `path` (a file, a suite dir, or a parent of several; or a
+    list of such paths, concatenated in order).
 
     `tasks` keeps only those task ids; `max_episodes_per_task` keeps the first (by file
-    name order) so many episodes of each task.  Images stay JPEG bytes (`JpegFrames`, decoded
+    name order) so many episodes of each task, from each path of a list.  If any file carries
+    per-step chunk labels (`action_chunk`), all must have the same horizon H, and the result has
+    `action_chunks` (see DemoArrays).  Images stay JPEG bytes (`JpegFrames`, decoded
     when indexed: 720 episodes ≈ 0.64 GB); the first image of each camera and file is decoded here
     to check its size, and a later undecodable one raises DemoFormatError naming its file and
     step when it is read.  `decode_images` decodes every image now instead, into arrays
@@ -165,31 +190,44 @@ def load_demos(path: str | os.PathLike[str], *, tasks: Iterable[str] | None = No
     from common.mcap_log import iter_messages
 
     wanted = None if tasks is None else set(tasks)
-    counts: dict[str, int] = {}
+    paths = [path] if isinstance(path, (str, os.PathLike)) else list(path)
     chosen: list[tuple[Path, dict[str, str], int]] = []
-    for file in demo_files(path):
-        meta = read_episode_metadata(file)
-        task_id = meta["task_id"]
-        if wanted is not None and task_id not in wanted:
-            continue
-        if max_episodes_per_task is not None and counts.get(task_id, 0) >= max_episodes_per_task:
-            continue
-        try:
-            steps = int(meta["steps"])
-        except (KeyError, ValueError) as exc:
-            raise DemoFormatError(f"{file}: metadata 'steps' missing or not an integer") from exc
-        if steps <= 0:
-            raise DemoFormatError(f"{file}: metadata steps={steps} must be > 0")
-        counts[task_id] = counts.get(task_id, 0) + 1
-        chosen.append((file, meta, steps))
+    horizons: dict[int, Path] = {}
+    for root in paths:
+        counts: dict[str, int] = {}
+        for file in demo_files(root):
+            meta = read_episode_metadata(file)
+            task_id = meta["task_id"]
+            if wanted is not None and task_id not in wanted:
+                continue
+            if max_episodes_per_task is not None and counts.get(task_id, 0) >= max_episodes_per_task:
+                continue
+            try:
+                steps = int(meta["steps"])
+                horizon = int(meta.get("chunk_horizon", "0"))
+            except ValueError as exc:
+                raise DemoFormatError(f"{file}: metadata 'steps' or 'chunk_horizon' is not an integer") from exc
+            except KeyError as exc:
+                raise DemoFormatError(f"{file}: metadata 'steps' missing") from exc
+            if steps <= 0 or horizon < 0:
+                raise DemoFormatError(f"{file}: metadata steps={steps} must be > 0 and chunk_horizon={horizon} >= 0")
+            if horizon:
+                horizons.setdefault(horizon, file)
+            counts[task_id] = counts.get(task_id, 0) + 1
+            chosen.append((file, meta, steps))
     if not chosen:
-        raise DemoFormatError(f"no demo episodes found under {path}")
+        raise DemoFormatError(f"no demo episodes found under {', '.join(map(str, paths))}")
+    if len(horizons) > 1:
+        raise DemoFormatError("demo files with different chunk horizons: "
+                              + ", ".join(f"{h} ({f})" for h, f in sorted(horizons.items())))
+    chunk_h = next(iter(horizons), 0)
     total = sum(steps for _, _, steps in chosen)
     size = None  # image size, from the first image read
     av = wr = None
     jpegs = {} if decode_images else {t: JpegFramesBuilder(t, total) for t in (TOPIC_AGENTVIEW, TOPIC_WRIST)}
     pr = np.empty((total, 8), np.float32)
     ac = np.empty((total, 7), np.float32)
+    ch = np.empty((total, chunk_h, 7), np.float32) if chunk_h else None
     episode = np.empty(total, np.int64)
     step = np.empty(total, np.int64)
     task_ids: list[str] = []
@@ -199,6 +237,9 @@ def load_demos(path: str | os.PathLike[str], *, tasks: Iterable[str] | None = No
     offset = 0
     for index, (file, meta, steps) in enumerate(chosen):
         seen = {TOPIC_AGENTVIEW: 0, TOPIC_WRIST: 0, TOPIC_PROPRIO: 0, TOPIC_ACTION: 0}
+        has_chunks = int(meta.get("chunk_horizon", "0")) > 0
+        if has_chunks:
+            seen[TOPIC_ACTION_CHUNK] = 0
         for msg in iter_messages(file, topics=seen):
             n = seen[msg.topic]
             if msg.sequence != n:
@@ -224,7 +265,8 @@ def load_demos(path: str | os.PathLike[str], *, tasks: Iterable[str] | None = No
                 else:
                     jpegs[msg.topic].add(msg.value, str(file), n)
             else:
-                target = pr if msg.topic == TOPIC_PROPRIO else ac
+                target = {TOPIC_PROPRIO: pr, TOPIC_ACTION: ac, TOPIC_ACTION_CHUNK: ch}[msg.topic]
+                assert target is not None
                 arr = np.asarray(msg.value, np.float32)
                 if arr.shape != target.shape[1:]:
                     raise DemoFormatError(f"{file}: {msg.topic} step {n} has shape {arr.shape}, "
@@ -233,6 +275,11 @@ def load_demos(path: str | os.PathLike[str], *, tasks: Iterable[str] | None = No
             seen[msg.topic] = n + 1
         if any(v != steps for v in seen.values()):
             raise DemoFormatError(f"{file}: expected {steps} steps per stream, got {seen}")
+        if ch is not None and not has_chunks:
+            # Its own next actions: for an unperturbed file exactly what the clean expert does from
+            # there; for an older perturbed one the recorded continuation (what training used before).
+            shifted = np.minimum(np.arange(steps)[:, None] + np.arange(chunk_h)[None], steps - 1)
+            ch[offset:offset + steps] = ac[offset:offset + steps][shifted]
         episode[offset:offset + steps] = index
         step[offset:offset + steps] = np.arange(steps)
         offset += steps
@@ -245,4 +292,4 @@ def load_demos(path: str | os.PathLike[str], *, tasks: Iterable[str] | None = No
         av, wr = (jpegs[t].build(size) for t in (TOPIC_AGENTVIEW, TOPIC_WRIST))
     assert av is not None and wr is not None
     return DemoArrays(agentview=av, wrist=wr, proprio=pr, actions=ac, episode=episode, step=step,
-                      task_id=task_ids, instruction=instructions, seed=seeds, suite=suites)
+                      task_id=task_ids, instruction=instructions, seed=seeds, suite=suites, action_chunks=ch)

@@ -33,6 +33,19 @@ OBS_IMAGE_KEYS = ("agentview", "wrist")
 
 
 @dataclass(frozen=True)
+class EnvSnapshot:
+    """Everything a FrankaEnv carries between steps, copied (`FrankaEnv.snapshot`): restoring it
+    and stepping again repeats the original continuation exactly."""
+
+    data: Any  # a private MjData copy (mj_copyData: state, controls, mocap and derived quantities)
+    controller: tuple[np.ndarray, ...]
+    step: int
+    done: bool
+    clipped: int
+    env_id: int  # id() of the env it came from: a snapshot restores only into that env
+
+
+@dataclass(frozen=True)
 class EnvConfig:
     """Environment options."""
 
@@ -201,8 +214,26 @@ class FrankaEnv:
             frac = 0.5 - 0.5 * math.cos(math.pi * (k + 1) / p.duration_steps)
             self.world.set_mocap_xy(p.body, self._perturb_from + frac * (self._perturb_to - self._perturb_from))
 
-    def step(self, action: Any) -> tuple[dict[str, np.ndarray], float, bool, bool, dict[str, Any]]:
-        """Execute one 20 Hz control step: (obs, reward, terminated, truncated, info)."""
+    def snapshot(self) -> EnvSnapshot:
+        """A copy of the episode's state (physics, controller, step count); see restore()."""
+        mujoco = load_mujoco()
+        copy = mujoco.MjData(self.model)
+        mujoco.mj_copyData(copy, self.model, self.data)
+        return EnvSnapshot(copy, self.controller.state(), self._step, self._done, self._clipped, id(self))
+
+    def restore(self, snapshot: EnvSnapshot) -> None:
+        """Return to a snapshot() of this env: the steps after it repeat bit for bit."""
+        mujoco = load_mujoco()
+        if snapshot.env_id != id(self):
+            raise EpisodeStateError("restore() takes a snapshot of this env, not of another one")
+        mujoco.mj_copyData(self.data, self.model, snapshot.data)
+        self.controller.set_state(snapshot.controller)
+        self._step, self._done, self._clipped = snapshot.step, snapshot.done, snapshot.clipped
+
+    def step(self, action: Any, *, observe: bool = True
+             ) -> tuple[dict[str, np.ndarray], float, bool, bool, dict[str, Any]]:
+        """Execute one 20 Hz control step: (obs, reward, terminated, truncated, info).
+        `observe=False` skips rendering (obs holds proprio only), for look-ahead rollouts."""
         mujoco = load_mujoco()
         if self._done:
             raise EpisodeStateError("step() needs reset(seed) first (and again after an episode ends)")
@@ -220,7 +251,8 @@ class FrankaEnv:
         success = task_success(self.world, self.task.goals)
         truncated = not success and self._step >= self.task.max_steps
         self._done = success or truncated
-        return self._observe(), float(success), success, truncated, self._info(success)
+        obs = self._observe() if observe else {"proprio": self.proprio()}
+        return obs, float(success), success, truncated, self._info(success)
 
     # -- observation --------------------------------------------------------------------
     def proprio(self) -> np.ndarray:

@@ -85,6 +85,13 @@ class ScriptedExpert:
     def done(self) -> bool:
         return self._goal_index >= len(self.env.task.goals)
 
+    def snapshot(self) -> tuple[int, str, int, float, int]:
+        """The expert's episode state (goal, phase, step in phase, grasp yaw, retries)."""
+        return (self._goal_index, self._phase, self._phase_steps, self._grasp_yaw, self._retries)
+
+    def restore(self, state: tuple[int, str, int, float, int]) -> None:
+        self._goal_index, self._phase, self._phase_steps, self._grasp_yaw, self._retries = state
+
     def _goto(self, name: str) -> None:
         self._phase = name
         self._phase_steps = 0
@@ -283,6 +290,31 @@ class ScriptedExpert:
                 self._goto("approach")
             return self._move(target, 0.0, CLOSE)
         raise AssertionError(f"unknown phase {phase}")
+
+
+def expert_chunk(env: FrankaEnv, expert: ScriptedExpert, horizon: int) -> np.ndarray:
+    """(horizon, 7) float32: the clean expert's actions from the env's current state on, found by
+    running them without noise or rendering and then restoring env and expert, so the episode
+    goes on as if this had not run.  Past the episode's end the last action repeats (as
+    policy.episodes.EpisodeIndex.chunk_indices pads).  The first row is what expert.act()
+    returns next."""
+    if horizon < 1:
+        raise ValueError(f"horizon must be >= 1, got {horizon}")
+    env_state, expert_state = env.snapshot(), expert.snapshot()
+    out = np.empty((horizon, 7), np.float32)
+    try:
+        n = 0
+        while n < horizon:
+            out[n] = np.clip(expert.act(), -1.0, 1.0)
+            n += 1
+            _, _, terminated, truncated, _ = env.step(out[n - 1], observe=False)
+            if terminated or truncated:
+                break
+        out[n:] = out[n - 1]
+    finally:
+        env.restore(env_state)
+        expert.restore(expert_state)
+    return out
 
 
 def run_expert_episode(env: FrankaEnv, seed: int, config: ExpertConfig | None = None) -> dict[str, object]:

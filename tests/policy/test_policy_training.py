@@ -206,6 +206,28 @@ def test_release_images_keeps_labels_and_cache_only(synthetic_demos, policy_cach
     torch.testing.assert_close(batch.tokens, ref.tokens)
 
 
+def test_per_step_chunk_labels_are_the_training_target(synthetic_demos, policy_cache_root) -> None:
+    """Demos with `action_chunks` (chunk-consistent DART) are trained on those labels, not on the
+    recorded continuation; labels shorter than the chunk are refused, naming both lengths."""
+    cfg = preset("single_path").model
+    rng = np.random.default_rng(0)
+    n = len(synthetic_demos.actions)
+    labels = rng.uniform(-1, 1, (n, 8, 7)).astype(np.float32)
+    plain = prepare_data(synthetic_demos, [cfg], holdout_every=3, cache_root=policy_cache_root, progress=False)
+    relabelled = prepare_data(dataclasses.replace(synthetic_demos, action_chunks=labels), [cfg], holdout_every=3,
+                              cache_root=policy_cache_root, progress=False)
+    frames = plain.train_frames[:6]
+    batch = make_batch(relabelled, cfg, frames, None)
+    np.testing.assert_array_equal(batch.target.numpy(), labels[frames, :cfg.chunk_len])
+    ref = make_batch(plain, cfg, frames, None)
+    np.testing.assert_array_equal(ref.target.numpy(), synthetic_demos.actions[plain.index.chunk_indices(frames, cfg.chunk_len)])
+    torch.testing.assert_close(batch.tokens, ref.tokens)  # the same cache entries
+    short = prepare_data(dataclasses.replace(synthetic_demos, action_chunks=labels[:, :4]), [cfg], holdout_every=3,
+                         cache_root=policy_cache_root, progress=False)
+    with pytest.raises(ConfigError, match="cover 4 steps, fewer than chunk_len=8"):
+        make_batch(short, cfg, frames, None)
+
+
 def test_train_lambda_max_override_is_validated(tmp_path, capsys) -> None:
     assert "lambda_max=1.5 must lie in [0, 1]" in _train_cli_error(tmp_path, capsys, "--config", "cloudedge",
                                                                    "--lambda-max", "1.5")

@@ -120,3 +120,122 @@ def test_dart_demo_executes_noisy_actions_but_records_clean_labels(tmp_path: Pat
         for t in range(10):
             obs, *_ = env.step(dart.actions[t])
         assert not np.allclose(obs["proprio"], dart.proprio[10], atol=1e-4)
+
+
+def _clean_continuation(actions: np.ndarray, horizon: int) -> np.ndarray:
+    """(T, H, 7): per step its own next H actions, the last repeating (EpisodeIndex.chunk_indices)."""
+    idx = np.minimum(np.arange(len(actions))[:, None] + np.arange(horizon)[None], len(actions) - 1)
+    return actions[idx]
+
+
+def test_snapshot_restore_repeats_the_continuation_and_refuses_another_env() -> None:
+    import pytest
+
+    from sim.errors import EpisodeStateError
+    from sim.expert import ScriptedExpert
+
+    task = "pilot/bear_in_box_dynamic"  # its fixture slides on a step-count schedule: restored too
+    with FrankaEnv(task, EnvConfig(render=False)) as env, FrankaEnv(task, EnvConfig(render=False)) as other:
+        env.reset(2)
+        expert = ScriptedExpert(env)
+        for _ in range(30):
+            env.step(expert.act())
+        snap, state = env.snapshot(), expert.snapshot()
+        first = [env.step(expert.act())[0]["proprio"] for _ in range(40)]
+        env.restore(snap)
+        expert.restore(state)
+        assert env.step_count == 30
+        again = [env.step(expert.act())[0]["proprio"] for _ in range(40)]
+        np.testing.assert_array_equal(np.stack(first), np.stack(again))
+        other.reset(2)
+        with pytest.raises(EpisodeStateError, match="this env"):
+            other.restore(snap)
+
+
+def test_expert_chunk_of_a_clean_episode_is_its_own_continuation() -> None:
+    """Look-ahead from every state of an unperturbed episode gives exactly the actions the
+    episode then takes (so snapshot/restore leaves no trace), padded past the end."""
+    from sim.expert import ScriptedExpert, expert_chunk
+
+    with FrankaEnv("goal/put_red_cube_in_bowl", EnvConfig(render=False)) as env:
+        env.reset(4)
+        expert = ScriptedExpert(env)
+        actions, chunks = [], []
+        while True:
+            chunks.append(expert_chunk(env, expert, 8))
+            actions.append(np.clip(expert.act(), -1.0, 1.0).astype(np.float32))
+            _, _, terminated, truncated, info = env.step(actions[-1])
+            if terminated or truncated:
+                break
+    assert info["success"]
+    np.testing.assert_array_equal(np.stack(chunks), _clean_continuation(np.stack(actions), 8))
+
+
+def test_drift_bursts_replace_xy_for_bounded_runs_and_validate() -> None:
+    import pytest
+
+    from sim.collection import DriftBursts
+
+    cfg = DriftBursts(rate=0.1, steps_min=3, steps_max=5, speed=0.4)
+    p, q = cfg.process(3), cfg.process(3)
+    action = np.array([0.1, -0.2, 0.3, 0.01, 0.02, 0.03, -1.0])
+    out = np.stack([p.apply(action) for _ in range(3000)])
+    np.testing.assert_array_equal(out[:50], [q.apply(action) for _ in range(50)])  # seeded
+    np.testing.assert_array_equal(out[:, 2:], np.broadcast_to(action[2:], (3000, 5)))  # dz, rotation, gripper kept
+    burst = np.any(out[:, :2] != action[:2], axis=1)
+    np.testing.assert_allclose(np.linalg.norm(out[burst, :2], axis=1), 0.4)
+    edges = np.flatnonzero(np.diff(np.r_[0, burst.astype(int), 0]))
+    ends = edges[1::2]
+    lengths = (ends - edges[::2])[ends < len(out)]  # back-to-back bursts merge; the last may be cut off
+    assert lengths.min() >= 3 and 0.2 < burst.mean() < 0.4
+    assert np.array_equal(DriftBursts(rate=0.0).process(1).apply(action), action)
+    for bad, field in ((dict(rate=1.5), "rate"), (dict(steps_min=4, steps_max=2), "steps"), (dict(speed=0.0), "speed")):
+        with pytest.raises(ValueError, match=field):
+            DriftBursts(**bad)
+
+
+def test_chunk_labelled_dart_demos_round_trip_and_mix_with_clean(tmp_path: Path) -> None:
+    """A burst-perturbed episode with chunk labels: row 0 of each label is the recorded action,
+    the labels differ from the recorded (noisy) continuation, loading it beside clean demos gives
+    the clean episodes their own continuation as labels, and --max-episodes-per-task counts
+    per path."""
+    import pytest
+
+    from sim.collection import DriftBursts
+    from sim.errors import DemoFormatError
+
+    task = "goal/put_red_cube_in_bowl"
+    report = collect_demos([task], 1, tmp_path / "dartc", workers=1, seed_start=5, progress=False,
+                           noise=DriftBursts(rate=0.1), chunk_horizon=8)
+    assert report["chunk_horizon"] == 8 and report["action_noise"]["kind"] == "bursts"
+    (f_dartc,) = sorted((tmp_path / "dartc").rglob("*.mcap"))
+    meta = read_episode_metadata(f_dartc)
+    assert meta["chunk_horizon"] == "8" and json.loads(meta["perturbation"])["rate"] == 0.1
+    dartc = load_demos(tmp_path / "dartc")
+    assert dartc.action_chunks is not None and dartc.action_chunks.shape == (len(dartc), 8, 7)
+    np.testing.assert_array_equal(dartc.action_chunks[:, 0], dartc.actions)
+    assert np.abs(dartc.action_chunks - _clean_continuation(dartc.actions, 8)).max() > 0.3
+
+    collect_demos([task], 2, tmp_path / "clean", workers=1, seed_start=5, progress=False)
+    assert load_demos(tmp_path / "clean").action_chunks is None
+    mixed = load_demos([tmp_path / "clean", tmp_path / "dartc"], max_episodes_per_task=1)
+    assert mixed.seed == [5, 5] and mixed.action_chunks is not None  # one episode from each path
+    clean_rows = mixed.episode == 0
+    np.testing.assert_array_equal(mixed.action_chunks[clean_rows],
+                                  _clean_continuation(mixed.actions[clean_rows], 8))
+    np.testing.assert_array_equal(mixed.action_chunks[~clean_rows], dartc.action_chunks)
+
+    collect_demos([task], 1, tmp_path / "h4", workers=1, seed_start=9, progress=False, chunk_horizon=4)
+    with pytest.raises(DemoFormatError, match="different chunk horizons"):
+        load_demos([tmp_path / "dartc", tmp_path / "h4"])
+
+
+def test_cli_demos_perturbation_flags_fail_fast(tmp_path: Path) -> None:
+    base = [sys.executable, "-m", "cloudedge", "demos", "--task", "goal/put_red_cube_in_bowl", "--episodes", "1",
+            "--out", str(tmp_path)]
+    both = subprocess.run(base + ["--action-noise", "0.5", "--drift-bursts", "0.1"], capture_output=True,
+                          text=True, timeout=60)
+    assert both.returncode == 2 and "--action-noise and --drift-bursts" in both.stderr
+    bad = subprocess.run(base + ["--burst-steps", "5-2"], capture_output=True, text=True, timeout=60)
+    assert bad.returncode == 2 and "--burst-steps" in bad.stderr and "LO <= HI" in bad.stderr
+    assert not list(tmp_path.rglob("*.mcap"))
