@@ -4,7 +4,8 @@ A `GraspMonitor` watches one episode of a FrankaEnv from the simulator's ground 
 policy never sees: the first goal's object, where the end effector was when the policy first
 commanded the gripper closed (its distance to that object, and which movable object was nearest:
 the fixtures (bowl, plate, basket, box, zone) are not candidates), whether the object was ever
-lifted.  `classify` turns one episode's summary into the failure category the
+lifted, and how often the gripper was opened after that (a policy that lifts but never lets go
+fails differently from one that drops or misplaces).  `classify` turns one episode's summary into the failure category the
 report tabulates (docs/results.md, "Where the grasps go")."""
 
 from __future__ import annotations
@@ -21,14 +22,15 @@ NEAR_M = 0.025
 LIFTED_M = 0.05  # the target rose this far above its initial height: it was picked up
 
 # failure categories, in the order the report prints them
-CATEGORIES: tuple[str, ...] = ("success", "no_close", "wrong_object", "missed", "closed_near", "lifted")
+CATEGORIES: tuple[str, ...] = ("success", "no_close", "wrong_object", "missed", "closed_near", "held", "lifted")
 CATEGORY_LABELS: dict[str, str] = {
     "success": "success",
     "no_close": "never closed the gripper",
     "wrong_object": "first close nearest another movable object",
     "missed": f"first close > {NEAR_M * 100:.1f} cm from the target",
     "closed_near": "first close near the target, never lifted it",
-    "lifted": "lifted the target, did not finish",
+    "held": "lifted the target, never opened again",
+    "lifted": "lifted the target, opened, did not finish",
 }
 
 
@@ -48,11 +50,12 @@ class GraspMonitor:
         self._z0 = float(env.world.pos(goal.obj)[2])
         self._open = True
         self._summary = {"target": goal.obj, "goal": type(goal).__name__, "closes": 0, "first_close": None,
-                         "target_lift_max_m": 0.0}
+                         "target_lift_max_m": 0.0, "opens_after_lift": 0}
 
     def observe(self, action: np.ndarray) -> None:
         """After env.step(action): count close commands (grip ≥ 0 after an open one); at the first,
-        note the EE position's xy distance to every object; track the target's height."""
+        note the EE position's xy distance to every object; track the target's height, and count
+        open commands (grip < 0 after a close one) once it has been lifted."""
         if not self._summary:
             raise RuntimeError("GraspMonitor.observe before reset")
         env, s = self._env, self._summary
@@ -67,6 +70,8 @@ class GraspMonitor:
                 s["first_close"] = {"step": int(env.step_count), "ee_m": [round(float(v), 4) for v in ee],
                                     "target_xy_m": round(dist[self._target], 4),
                                     "nearest": min(dist, key=dist.__getitem__)}
+        if not closing and not self._open and s["target_lift_max_m"] >= LIFTED_M:
+            s["opens_after_lift"] += 1
         self._open = not closing
         lift = float(world.pos(self._target)[2]) - self._z0
         s["target_lift_max_m"] = round(max(s["target_lift_max_m"], lift), 4)
@@ -80,7 +85,8 @@ def classify(success: bool, grasp: dict[str, Any]) -> str:
     if success:
         return "success"
     if grasp["target_lift_max_m"] >= LIFTED_M:
-        return "lifted"
+        # records written before opens_after_lift existed cannot tell: "lifted"
+        return "held" if grasp.get("opens_after_lift", 1) == 0 else "lifted"
     first = grasp["first_close"]
     if first is None:
         return "no_close"

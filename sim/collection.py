@@ -18,7 +18,7 @@ import numpy as np
 from common.jpeg import DEFAULT_JPEG_QUALITY, encode_jpeg
 from sim.demos import EpisodeRecord, demo_files, episode_path, write_episode
 from sim.env import EnvConfig, FrankaEnv
-from sim.expert import ScriptedExpert, expert_chunk, run_expert_episode
+from sim.expert import EXPERT_PHASES, ScriptedExpert, expert_chunk, run_expert_episode
 
 logger = logging.getLogger(__name__)
 
@@ -63,7 +63,7 @@ class _NoiseProcess:
         out[list(c.dims)] = self._state
         return out
 
-    def apply(self, action: np.ndarray) -> np.ndarray:
+    def apply(self, action: np.ndarray, phase: str = "") -> np.ndarray:
         return np.clip(action + self.sample(), -1.0, 1.0)
 
 
@@ -74,12 +74,16 @@ class DriftBursts:
     dx, dy are a constant random direction at `speed` (normalised; 1 = 15 mm/step) in place of
     the expert's; dz, rotation and gripper stay the expert's.  A burst of 6 steps at 0.4 moves
     the EE 3.6 cm sideways, the size of the closed-loop grasp misses (docs/training.md), which
-    additive per-step noise does not reach because the expert corrects it every step."""
+    additive per-step noise does not reach because the expert corrects it every step.
+    `phases`: the expert phases (sim.expert.ScriptedExpert.phase) in which bursts run, e.g.
+    ("approach", "descend") for the way to a grasp; empty: all.  A burst ends early when the
+    expert leaves those phases."""
 
     rate: float = 0.0  # per-step probability of starting a burst
     steps_min: int = 3
     steps_max: int = 8
     speed: float = 0.4
+    phases: tuple[str, ...] = ()
 
     def __post_init__(self) -> None:
         if not 0.0 <= self.rate <= 1.0:
@@ -88,13 +92,17 @@ class DriftBursts:
             raise ValueError(f"drift bursts steps {self.steps_min}..{self.steps_max}: need 1 <= min <= max")
         if not 0.0 < self.speed <= 1.0:
             raise ValueError(f"drift bursts speed={self.speed} must lie in (0, 1]")
+        unknown = sorted(set(self.phases) - set(EXPERT_PHASES))
+        if unknown:
+            raise ValueError(f"drift bursts phases {unknown} unknown; valid: {', '.join(EXPERT_PHASES)}")
 
     @property
     def active(self) -> bool:
         return self.rate > 0
 
     def describe(self) -> dict[str, Any]:
-        return {"kind": "bursts", "rate": self.rate, "steps": [self.steps_min, self.steps_max], "speed": self.speed}
+        return {"kind": "bursts", "rate": self.rate, "steps": [self.steps_min, self.steps_max], "speed": self.speed,
+                "phases": list(self.phases)}
 
     def process(self, seed: int) -> "_BurstProcess":
         return _BurstProcess(self, np.random.default_rng([seed, 0xB0257]))
@@ -110,8 +118,12 @@ class _BurstProcess:
     def in_burst(self) -> bool:
         return self._left > 0
 
-    def apply(self, action: np.ndarray) -> np.ndarray:
+    def apply(self, action: np.ndarray, phase: str = "") -> np.ndarray:
+        """The executed action for the expert's `action`, computed in expert phase `phase`."""
         c = self._cfg
+        if c.phases and phase not in c.phases:
+            self._left = 0
+            return action
         if self._left == 0 and self._rng.random() < c.rate:
             self._left = int(self._rng.integers(c.steps_min, c.steps_max + 1))
             angle = self._rng.uniform(-np.pi, np.pi)
@@ -163,12 +175,13 @@ class EpisodeRunner:
         while True:
             if chunk_horizon:
                 chunks.append(expert_chunk(env, expert, chunk_horizon))
+            phase = expert.phase  # the phase act() computes this action in
             action = np.clip(expert.act(), -1.0, 1.0)
             agentview.append(encode_jpeg(obs["agentview"], jpeg_quality))
             wrist.append(encode_jpeg(obs["wrist"], jpeg_quality))
             proprio.append(obs["proprio"])
             actions.append(action.astype(np.float32))
-            executed = action if perturb is None else perturb.apply(action)
+            executed = action if perturb is None else perturb.apply(action, phase)
             obs, _, terminated, truncated, info = env.step(executed)
             if terminated or truncated:
                 break

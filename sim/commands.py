@@ -63,14 +63,22 @@ def _run_demos(args: argparse.Namespace) -> int:
     if args.action_noise > 0 and args.drift_bursts > 0:
         print("error: --action-noise and --drift-bursts are two perturbations; give one of them", file=sys.stderr)
         return 2
+    if args.burst_phases and not args.drift_bursts:
+        print("error: --burst-phases needs --drift-bursts", file=sys.stderr)
+        return 2
+    noise: Perturbation | None = None
     try:
-        task_ids = _selected_tasks(args)
-        noise: Perturbation | None = None
         if args.action_noise > 0:
             noise = ActionNoise(sigma=args.action_noise, rho=args.noise_rho)
         elif args.drift_bursts > 0:
             lo, hi = args.burst_steps
-            noise = DriftBursts(rate=args.drift_bursts, steps_min=lo, steps_max=hi, speed=args.burst_speed)
+            noise = DriftBursts(rate=args.drift_bursts, steps_min=lo, steps_max=hi, speed=args.burst_speed,
+                                phases=tuple(x.strip() for x in args.burst_phases.split(",") if x.strip()))
+    except ValueError as exc:  # a perturbation setting the parser cannot check alone, named in the message
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    try:
+        task_ids = _selected_tasks(args)
         report = collect_demos(task_ids, args.episodes, args.out, workers=args.workers,
                                seed_start=args.seed_start, jpeg_quality=args.jpeg_quality,
                                progress=not args.no_progress, noise=noise, chunk_horizon=args.chunk_labels)
@@ -148,6 +156,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                    help="length of a burst in control steps, drawn uniformly (default 3-8)")
     p.add_argument("--burst-speed", type=bounded(float, 0, 1, lo_open=True), default=0.4, metavar="SPEED",
                    help="normalised speed of a burst, 0..1 (1 = 15 mm per step; default 0.4)")
+    p.add_argument("--burst-phases", default="", metavar="P1,P2",
+                   help="expert phases in which bursts run, comma-separated, e.g. approach,descend (the "
+                        "way to a grasp); valid: approach, descend, close, reopen, lift, carry, lower, "
+                        "release, retreat, push, backoff (default: all)")
     p.add_argument("--chunk-labels", type=bounded(int, 0, 64), default=0, metavar="H",
                    help="also record, per step, the H actions the clean expert takes from that state "
                         "(a noise-free look-ahead from a copy of the simulation), the chunk labels "

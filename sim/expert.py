@@ -25,6 +25,9 @@ from sim.tasks import Goal, PlaceIn, PlaceOn, PushTo, StackOn
 logger = logging.getLogger(__name__)
 
 OPEN, CLOSE = -1.0, 1.0
+# Every phase ScriptedExpert.phase takes (pick and place, then the pushing-only "push", "backoff").
+EXPERT_PHASES: tuple[str, ...] = ("approach", "descend", "close", "reopen", "lift", "carry", "lower", "release",
+                                  "retreat", "push", "backoff")
 
 
 @dataclass(frozen=True)

@@ -30,7 +30,7 @@ def test_the_expert_closes_on_its_target_and_lifts_it() -> None:
         assert g["target"] == target and g["goal"] == "PlaceOn" and g["closes"] >= 1
         first = g["first_close"]
         assert first["nearest"] == target and first["target_xy_m"] < NEAR_M and first["step"] > 0
-        assert g["target_lift_max_m"] >= LIFTED_M
+        assert g["target_lift_max_m"] >= LIFTED_M and g["opens_after_lift"] >= 1  # it lets go at the plate
         assert classify(True, g) == "success" and classify(False, g) == "lifted"
         assert rest  # the other red cube is a candidate for "nearest", the bowl and plate are not
         env.reset(1)  # a new episode starts from nothing
@@ -39,9 +39,9 @@ def test_the_expert_closes_on_its_target_and_lifts_it() -> None:
         env.close()
 
 
-def _g(first=None, lift=0.0, target="cube_a") -> dict:
+def _g(first=None, lift=0.0, target="cube_a", opens=1) -> dict:
     return {"target": target, "goal": "PlaceOn", "closes": int(first is not None), "first_close": first,
-            "target_lift_max_m": lift}
+            "target_lift_max_m": lift, "opens_after_lift": opens}
 
 
 def test_classify_covers_every_category() -> None:
@@ -49,8 +49,12 @@ def test_classify_covers_every_category() -> None:
     far = dict(near, target_xy_m=NEAR_M * 2)
     wrong = dict(far, nearest="cube_b")
     got = [classify(True, _g(near, 0.2)), classify(False, _g()), classify(False, _g(wrong)),
-           classify(False, _g(far)), classify(False, _g(near)), classify(False, _g(far, LIFTED_M))]
+           classify(False, _g(far)), classify(False, _g(near)), classify(False, _g(near, LIFTED_M, opens=0)),
+           classify(False, _g(far, LIFTED_M))]
     assert got == list(CATEGORIES)
+    old = _g(near, LIFTED_M)
+    del old["opens_after_lift"]
+    assert classify(False, old) == "lifted"  # a record from before the open count
 
 
 def test_observe_before_reset_is_an_error() -> None:

@@ -89,9 +89,9 @@ def test_grasp_breakdown_counts_pick_episodes_by_category() -> None:
     rows = summarise(recs)["grasp"]
     assert len(rows) == 1 and rows[0]["episodes"] == 7 and rows[0]["d_max"] == [0, 10]
     assert rows[0]["counts"] == {"success": 1, "no_close": 1, "wrong_object": 1, "missed": 2, "closed_near": 1,
-                                 "lifted": 1}
+                                 "held": 0, "lifted": 1}
     # failed episodes with a close: 5, 4, 8, 1, 1 cm → median 4 cm
     assert rows[0]["failed_first_close_median_cm"] == pytest.approx(4.0)
     md = grasp_markdown(summarise(recs))
-    assert "| CloudEdge | spatial | 7 | 1 | 1 | 1 | 2 | 1 | 1 | 4.0 cm |" in md
+    assert "| CloudEdge | spatial | 7 | 1 | 1 | 1 | 2 | 1 | 0 | 1 | 4.0 cm |" in md
     assert grasp_markdown(summarise(_recs("cloudedge", "spatial", 0, 0, [True]))) == ""

@@ -189,7 +189,13 @@ def test_drift_bursts_replace_xy_for_bounded_runs_and_validate() -> None:
     lengths = (ends - edges[::2])[ends < len(out)]  # back-to-back bursts merge; the last may be cut off
     assert lengths.min() >= 3 and 0.2 < burst.mean() < 0.4
     assert np.array_equal(DriftBursts(rate=0.0).process(1).apply(action), action)
-    for bad, field in ((dict(rate=1.5), "rate"), (dict(steps_min=4, steps_max=2), "steps"), (dict(speed=0.0), "speed")):
+    # Restricted to phases: none outside them, and a running burst stops when the phase changes.
+    only = DriftBursts(rate=1.0, steps_min=8, steps_max=8, phases=("descend",)).process(0)
+    assert np.array_equal(only.apply(action, "approach"), action)
+    assert not np.array_equal(only.apply(action, "descend"), action) and only.in_burst
+    assert np.array_equal(only.apply(action, "close"), action) and not only.in_burst
+    for bad, field in ((dict(rate=1.5), "rate"), (dict(steps_min=4, steps_max=2), "steps"), (dict(speed=0.0), "speed"),
+                       (dict(phases=("hover",)), "'hover'.*valid: approach, descend")):
         with pytest.raises(ValueError, match=field):
             DriftBursts(**bad)
 
@@ -238,4 +244,9 @@ def test_cli_demos_perturbation_flags_fail_fast(tmp_path: Path) -> None:
     assert both.returncode == 2 and "--action-noise and --drift-bursts" in both.stderr
     bad = subprocess.run(base + ["--burst-steps", "5-2"], capture_output=True, text=True, timeout=60)
     assert bad.returncode == 2 and "--burst-steps" in bad.stderr and "LO <= HI" in bad.stderr
+    phases = subprocess.run(base + ["--drift-bursts", "0.1", "--burst-phases", "approach,hover"], capture_output=True,
+                            text=True, timeout=60)
+    assert phases.returncode == 2 and "'hover'" in phases.stderr and "retreat" in phases.stderr
+    alone = subprocess.run(base + ["--burst-phases", "approach"], capture_output=True, text=True, timeout=60)
+    assert alone.returncode == 2 and "--burst-phases needs --drift-bursts" in alone.stderr
     assert not list(tmp_path.rglob("*.mcap"))
