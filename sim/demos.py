@@ -140,7 +140,8 @@ class DemoArrays:
     suite: list[str]  # per episode
     # (N, H, 7) float32: per step, the clean expert's actions from that state on, when any loaded
     # file was recorded with a chunk horizon; the other files' rows are their own next H actions
-    # (the last repeating past the end), which is what the clean expert does there.  None otherwise.
+    # (the last repeating past the end), which for an unperturbed file is what the clean expert
+    # does there.  None otherwise.
     action_chunks: np.ndarray | None = None
 
     @property

@@ -308,9 +308,10 @@ def expert_chunk(env: FrankaEnv, expert: ScriptedExpert, horizon: int) -> np.nda
     try:
         n = 0
         while n < horizon:
-            out[n] = np.clip(expert.act(), -1.0, 1.0)
+            action = np.clip(expert.act(), -1.0, 1.0)  # executed in float64, as a recorded episode does
+            out[n] = action
             n += 1
-            _, _, terminated, truncated, _ = env.step(out[n - 1], observe=False)
+            _, _, terminated, truncated, _ = env.step(action, observe=False)
             if terminated or truncated:
                 break
         out[n:] = out[n - 1]

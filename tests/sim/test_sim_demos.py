@@ -163,8 +163,9 @@ def test_expert_chunk_of_a_clean_episode_is_its_own_continuation() -> None:
         actions, chunks = [], []
         while True:
             chunks.append(expert_chunk(env, expert, 8))
-            actions.append(np.clip(expert.act(), -1.0, 1.0).astype(np.float32))
-            _, _, terminated, truncated, info = env.step(actions[-1])
+            action = np.clip(expert.act(), -1.0, 1.0)  # executed in float64, stored in float32 (as recorded)
+            actions.append(action.astype(np.float32))
+            _, _, terminated, truncated, info = env.step(action)
             if terminated or truncated:
                 break
     assert info["success"]
@@ -232,6 +233,8 @@ def test_chunk_labelled_dart_demos_round_trip_and_mix_with_clean(tmp_path: Path)
     np.testing.assert_array_equal(mixed.action_chunks[~clean_rows], dartc.action_chunks)
 
     collect_demos([task], 1, tmp_path / "h4", workers=1, seed_start=9, progress=False, chunk_horizon=4)
+    h4 = load_demos(tmp_path / "h4")  # unperturbed: the look-ahead is exactly the recorded continuation
+    np.testing.assert_array_equal(h4.action_chunks, _clean_continuation(h4.actions, 4))
     with pytest.raises(DemoFormatError, match="different chunk horizons"):
         load_demos([tmp_path / "dartc", tmp_path / "h4"])
 
