@@ -16,6 +16,8 @@ from common.cli_types import bounded, positive
 logger = logging.getLogger(__name__)
 
 SUITE_CHOICES = ("spatial", "object", "goal", "long", "pilot")  # == sim.tasks.SUITES (checked in tests)
+PHASE_CHOICES = ("approach", "descend", "close", "reopen", "lift", "carry", "lower", "release", "retreat", "push",
+                 "backoff")  # == sim.expert.EXPERT_PHASES (checked in tests)
 
 
 def _selected_tasks(args: argparse.Namespace) -> list[str]:
@@ -158,8 +160,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                    help="normalised speed of a burst, 0..1 (1 = 15 mm per step; default 0.4)")
     p.add_argument("--burst-phases", default="", metavar="P1,P2",
                    help="expert phases in which bursts run, comma-separated, e.g. approach,descend (the "
-                        "way to a grasp); valid: approach, descend, close, reopen, lift, carry, lower, "
-                        "release, retreat, push, backoff (default: all)")
+                        "way to a grasp); valid: " + ", ".join(PHASE_CHOICES) + " (default: all)")
     p.add_argument("--chunk-labels", type=bounded(int, 0, 64), default=0, metavar="H",
                    help="also record, per step, the H actions the clean expert takes from that state "
                         "(a noise-free look-ahead from a copy of the simulation), the chunk labels "

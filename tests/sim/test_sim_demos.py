@@ -77,6 +77,13 @@ def test_suite_choices_match_tasks() -> None:
     assert SUITE_CHOICES == SUITES
 
 
+def test_phase_choices_match_the_expert() -> None:
+    from sim.commands import PHASE_CHOICES
+    from sim.expert import EXPERT_PHASES
+
+    assert PHASE_CHOICES == EXPERT_PHASES
+
+
 def test_action_noise_process_is_seeded_ar1_on_translation_only() -> None:
     from sim.collection import ActionNoise
 
