@@ -7,6 +7,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from common.chunks import chunk_window
 from policy.errors import DemoDataError
 
 
@@ -45,8 +46,7 @@ class EpisodeIndex:
 
     def chunk_indices(self, frames: np.ndarray, chunk_len: int) -> np.ndarray:
         """(B, T) flat indices of a_t .. a_{t+T-1}; past the episode end the last action repeats."""
-        idx = frames[:, None] + np.arange(chunk_len)[None]
-        return np.minimum(idx, self.episode_end(frames)[:, None])
+        return chunk_window(frames, self.episode_end(frames), chunk_len)
 
     def next_switch_indices(self, gripper: np.ndarray) -> np.ndarray:
         """(N,) flat index, per frame t, of the first later frame of its episode whose gripper

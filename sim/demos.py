@@ -33,6 +33,7 @@ from pathlib import Path
 
 import numpy as np
 
+from common.chunks import chunk_window
 from common.errors import WireValueError
 from common.jpeg import decode_jpeg
 from sim.errors import DemoFormatError
@@ -279,7 +280,7 @@ def load_demos(path: str | os.PathLike[str] | Sequence[str | os.PathLike[str]], 
         if ch is not None and not has_chunks:
             # Its own next actions: for an unperturbed file exactly what the clean expert does from
             # there; for an older perturbed one the recorded continuation (what training used before).
-            shifted = np.minimum(np.arange(steps)[:, None] + np.arange(chunk_h)[None], steps - 1)
+            shifted = chunk_window(np.arange(steps), steps - 1, chunk_h)
             ch[offset:offset + steps] = ac[offset:offset + steps][shifted]
         episode[offset:offset + steps] = index
         step[offset:offset + steps] = np.arange(steps)
