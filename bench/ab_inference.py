@@ -9,6 +9,10 @@ torch thread).  Variants:
   jpeg    every camera image goes through a JPEG q90 round trip before the policy sees it, as the
           demo images did in training (the evaluator otherwise feeds raw renders)
   bin     the gripper command of every predicted chunk is binarised to ±1 (the expert's is ±1)
+  gripK   the executed gripper command is the chunk's entry K (1 ..= chunk_len-1) instead of its
+          first: a re-planning head whose chunks keep saying "close in 2-3 steps" never closes
+          with entry 0 (the edge loop executes one action per step; vision-head methods only)
+  gripmean  the executed gripper command is the mean of the chunk's gripper entries
   te      ACT-style temporal ensembling of the vision head's chunks: the executed action is the
           weighted mean of the predictions for this step from the last chunk_len queries,
           weight exp(−m·i) with i = 0 the oldest (ACT's m = 0.01; `te0.1` sets m = 0.1)
@@ -53,6 +57,25 @@ def patch(variant: str) -> None:
 
         ro.PolicyRunner.act = act_binary  # type: ignore[method-assign]
         return
+    if variant.startswith("grip"):
+        act = ro.PolicyRunner.act
+        mode = variant[4:]
+        if mode != "mean" and not mode.isdigit():
+            raise SystemExit(f"variant {variant!r}: expected gripmean or gripK with K an integer")
+
+        def act_grip(self: Any, *args: Any, **kwargs: Any) -> np.ndarray:
+            out = act(self, *args, **kwargs)
+            if mode == "mean":
+                out[..., 0, 6] = out[..., :, 6].mean(-1)
+            else:
+                k = int(mode)
+                if not 1 <= k < out.shape[-2]:
+                    raise SystemExit(f"variant {variant!r}: K must be in 1..{out.shape[-2] - 1}")
+                out[..., 0, 6] = out[..., k, 6]
+            return out
+
+        ro.PolicyRunner.act = act_grip  # type: ignore[method-assign]
+        return
     if variant.startswith("te"):
         m = float(variant[2:] or 0.01)
         answer = ro._answer
@@ -72,7 +95,7 @@ def patch(variant: str) -> None:
 
         ro._answer = answer_ensembled  # type: ignore[assignment]
         return
-    raise SystemExit(f"variant {variant!r} unknown; valid: raw, jpeg, bin, te[M]")
+    raise SystemExit(f"variant {variant!r} unknown; valid: raw, jpeg, bin, gripK, gripmean, te[M]")
 
 
 def main(argv: list[str]) -> int:

@@ -5,7 +5,10 @@ policy never sees: the first goal's object, where the end effector was when the 
 commanded the gripper closed (its distance to that object, and which movable object was nearest:
 the fixtures (bowl, plate, basket, box, zone) are not candidates), whether the object was ever
 lifted, and how often the gripper was opened after that (a policy that lifts but never lets go
-fails differently from one that drops or misplaces).  `classify` turns one episode's summary into the failure category the
+fails differently from one that drops or misplaces).  Until the first close it also keeps the
+approach: the nearest the end effector came to the target in xy, its height above the target's
+centre there, and the largest gripper command (a policy that hovers over the cube with the command
+just short of closing fails differently from one that never got there).  `classify` turns one episode's summary into the failure category the
 report tabulates (docs/results.md, "Where the grasps go")."""
 
 from __future__ import annotations
@@ -50,17 +53,29 @@ class GraspMonitor:
         self._z0 = float(env.world.pos(goal.obj)[2])
         self._open = True
         self._summary = {"target": goal.obj, "goal": type(goal).__name__, "closes": 0, "first_close": None,
-                         "target_lift_max_m": 0.0, "opens_after_lift": 0}
+                         "target_lift_max_m": 0.0, "opens_after_lift": 0,
+                         "approach": {"min_xy_m": None, "dz_m": None, "grip_max": None}}
 
     def observe(self, action: np.ndarray) -> None:
         """After env.step(action): count close commands (grip ≥ 0 after an open one); at the first,
         note the EE position's xy distance to every object; track the target's height, and count
-        open commands (grip < 0 after a close one) once it has been lifted."""
+        open commands (grip < 0 after a close one) once it has been lifted.  Up to the first close,
+        keep the approach's nearest xy distance to the target, the EE height above it there, and
+        the largest gripper command."""
         if not self._summary:
             raise RuntimeError("GraspMonitor.observe before reset")
         env, s = self._env, self._summary
         world = env.world
-        closing = float(action[6]) >= 0.0
+        grip = float(action[6])
+        closing = grip >= 0.0
+        if s["first_close"] is None:  # the approach, up to and including the first close command
+            ee = env.controller.ee_pose(env.data)[0]
+            target = world.pos(self._target)
+            xy = float(np.linalg.norm(ee[:2] - target[:2]))
+            a = s["approach"]
+            if a["min_xy_m"] is None or xy < a["min_xy_m"]:
+                a["min_xy_m"], a["dz_m"] = round(xy, 4), round(float(ee[2] - target[2]), 4)
+            a["grip_max"] = round(grip if a["grip_max"] is None else max(a["grip_max"], grip), 4)
         if closing and self._open:
             s["closes"] += 1
             if s["first_close"] is None:
@@ -77,7 +92,10 @@ class GraspMonitor:
         s["target_lift_max_m"] = round(max(s["target_lift_max_m"], lift), 4)
 
     def summary(self) -> dict[str, Any]:
-        return dict(self._summary)
+        s = dict(self._summary)
+        if "approach" in s:
+            s["approach"] = dict(s["approach"])
+        return s
 
 
 def classify(success: bool, grasp: dict[str, Any]) -> str:

@@ -71,10 +71,13 @@ def summarise(records: Iterable[dict[str, Any]]) -> dict[str, Any]:
 
 def summarise_grasps(records: Iterable[dict[str, Any]]) -> list[dict[str, Any]]:
     """Per (method, suite), over every d_max: how many episodes fell in each evaluation.grasp
-    category, and the median distance of the first close from the target in failed episodes.
+    category, and the median distance of the first close from the target in failed episodes; of
+    the episodes that never closed, how many came within NEAR_M of the target in xy (hovered by
+    it; None when no record has the approach, made before it existed) and their median nearest
+    approach.
     Only records that carry a `grasp` summary (made since it exists) and whose first goal is a
     pick (a push closes the gripper in the air on purpose) count."""
-    from evaluation.grasp import CATEGORIES, classify
+    from evaluation.grasp import CATEGORIES, NEAR_M, classify
 
     groups: dict[tuple[str, str], list[dict[str, Any]]] = defaultdict(list)
     for r in records:
@@ -84,15 +87,21 @@ def summarise_grasps(records: Iterable[dict[str, Any]]) -> list[dict[str, Any]]:
     rows = []
     for (m, s), recs in groups.items():
         counts = dict.fromkeys(CATEGORIES, 0)
-        misses = []
+        misses, hover = [], []
         for r in recs:
-            counts[classify(bool(r["success"]), r["grasp"])] += 1
+            category = classify(bool(r["success"]), r["grasp"])
+            counts[category] += 1
             first = r["grasp"]["first_close"]
             if not r["success"] and first is not None:
                 misses.append(first["target_xy_m"])
+            approach = r["grasp"].get("approach")
+            if category == "no_close" and approach and approach["min_xy_m"] is not None:
+                hover.append(approach["min_xy_m"])
         rows.append({"method": m, "suite": s, "episodes": len(recs), "d_max": sorted({int(r["d_max"]) for r in recs}),
                      "counts": counts,
-                     "failed_first_close_median_cm": 100.0 * float(np.median(misses)) if misses else None})
+                     "failed_first_close_median_cm": 100.0 * float(np.median(misses)) if misses else None,
+                     "no_close_near": sum(x <= NEAR_M for x in hover) if hover else None,
+                     "no_close_nearest_median_cm": 100.0 * float(np.median(hover)) if hover else None})
     order_m = _order({r["method"] for r in rows}, METHOD_ORDER)
     order_s = _order({r["suite"] for r in rows}, SUITE_ORDER)
     return sorted(rows, key=lambda r: (order_m.index(r["method"]), order_s.index(r["suite"])))
@@ -100,24 +109,31 @@ def summarise_grasps(records: Iterable[dict[str, Any]]) -> list[dict[str, Any]]:
 
 def grasp_markdown(summary: dict[str, Any]) -> str:
     """The first-grasp breakdown (summarise_grasps) as a markdown table; '' when no record has one."""
-    from evaluation.grasp import CATEGORIES, CATEGORY_LABELS
+    from evaluation.grasp import CATEGORIES, CATEGORY_LABELS, NEAR_M
 
     rows = summary.get("grasp") or []
     if not rows:
         return ""
     head = ("| Method | suite | episodes | " + " | ".join(CATEGORY_LABELS[c] for c in CATEGORIES)
-            + " | failed: first close from target, median |")
-    lines = [head, "|" + "---|" * (len(CATEGORIES) + 4)]
+            + " | failed: first close from target, median "
+            + f"| never closed: came within {NEAR_M * 100:.1f} cm (nearest, median) |")
+    lines = [head, "|" + "---|" * (len(CATEGORIES) + 5)]
+
+    def cm(v: float | None) -> str:
+        return "–" if v is None else f"{v:.1f} cm"
+
     for r in rows:
-        med = r["failed_first_close_median_cm"]
+        near = r.get("no_close_near")
+        hover = "–" if near is None else f"{near} ({cm(r['no_close_nearest_median_cm'])})"
         lines.append(f"| {LABELS.get(r['method'], r['method'])} | {r['suite']} | {r['episodes']} | "
                      + " | ".join(str(r["counts"][c]) for c in CATEGORIES)
-                     + f" | {'–' if med is None else f'{med:.1f} cm'} |")
+                     + f" | {cm(r['failed_first_close_median_cm'])} | {hover} |")
     lines.append("")
     lines.append("Episodes per category, pooled over d_max " + ", ".join(
         sorted({str(d) for r in rows for d in r["d_max"]}, key=int)) + "; pick tasks only (a push closes the "
         "gripper in the air on purpose), from the simulator's ground truth at the first close command "
-        "(evaluation/grasp.py).")
+        "(evaluation/grasp.py); the last column counts the never-closed episodes whose end effector came "
+        "that near the target in xy ('–' for records made before the approach was kept).")
     return "\n".join(lines)
 
 

@@ -31,10 +31,14 @@ def test_the_expert_closes_on_its_target_and_lifts_it() -> None:
         first = g["first_close"]
         assert first["nearest"] == target and first["target_xy_m"] < NEAR_M and first["step"] > 0
         assert g["target_lift_max_m"] >= LIFTED_M and g["opens_after_lift"] >= 1  # it lets go at the plate
+        a = g["approach"]  # up to and including the first close command
+        assert a["min_xy_m"] <= first["target_xy_m"] and a["grip_max"] >= 0.0
+        assert abs(a["dz_m"]) < 0.03  # it closed at grasp height, not at the hover height above
         assert classify(True, g) == "success" and classify(False, g) == "lifted"
         assert rest  # the other red cube is a candidate for "nearest", the bowl and plate are not
         env.reset(1)  # a new episode starts from nothing
         assert env.grasp.summary()["first_close"] is None and env.grasp.summary()["closes"] == 0
+        assert env.grasp.summary()["approach"] == {"min_xy_m": None, "dz_m": None, "grip_max": None}
     finally:
         env.close()
 
@@ -55,6 +59,29 @@ def test_classify_covers_every_category() -> None:
     old = _g(near, LIFTED_M)
     del old["opens_after_lift"]
     assert classify(False, old) == "lifted"  # a record from before the open count
+
+
+def test_the_approach_stops_at_the_first_close() -> None:
+    env = CameraEnv(TASK)
+    try:
+        env.reset(0)
+        open_, close = np.zeros(7), np.zeros(7)
+        open_[6], close[6] = -0.4, 1.0
+        for _ in range(3):
+            env.step(open_)
+        a = env.grasp.summary()["approach"]
+        assert a["grip_max"] == -0.4 and a["min_xy_m"] > 0.0
+        env.step(close)
+        after = env.grasp.summary()["approach"]
+        assert after["grip_max"] == 1.0  # the first close command is part of the approach
+        moved = close.copy()
+        moved[0] = 1.0  # later steps, wherever they go, change nothing
+        for _ in range(5):
+            env.step(moved)
+            env.step(open_)
+        assert env.grasp.summary()["approach"] == after
+    finally:
+        env.close()
 
 
 def test_observe_before_reset_is_an_error() -> None:

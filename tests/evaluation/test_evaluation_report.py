@@ -93,5 +93,13 @@ def test_grasp_breakdown_counts_pick_episodes_by_category() -> None:
     # failed episodes with a close: 5, 4, 8, 1, 1 cm → median 4 cm
     assert rows[0]["failed_first_close_median_cm"] == pytest.approx(4.0)
     md = grasp_markdown(summarise(recs))
-    assert "| CloudEdge | spatial | 7 | 1 | 1 | 1 | 2 | 1 | 0 | 1 | 4.0 cm |" in md
+    assert "| CloudEdge | spatial | 7 | 1 | 1 | 1 | 2 | 1 | 0 | 1 | 4.0 cm | – |" in md  # no approach kept
+    # the never-closed split: two hovered within 2.5 cm (1.5, 2.0), one stayed 6 cm away
+    hovered = [rec(False, None) for _ in range(3)]
+    for r, xy in zip(hovered, (0.015, 0.02, 0.06)):
+        r["grasp"]["approach"] = {"min_xy_m": xy, "dz_m": 0.0, "grip_max": -0.8}
+    row = summarise(hovered)["grasp"][0]
+    assert row["counts"]["no_close"] == 3 and row["no_close_near"] == 2
+    assert row["no_close_nearest_median_cm"] == pytest.approx(2.0)
+    assert "| 0 | – | 2 (2.0 cm) |" in grasp_markdown(summarise(hovered))
     assert grasp_markdown(summarise(_recs("cloudedge", "spatial", 0, 0, [True]))) == ""
