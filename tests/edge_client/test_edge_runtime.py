@@ -145,4 +145,9 @@ def test_features_return_through_the_proxy_with_its_delay(tmp_path: Path) -> Non
     assert summary.ticks_nominal > 10
     # a feature can only be used ≥ 100 ms (60 up + 40 down) after its frame was captured
     assert summary.feature_age_ms_p50 is not None and summary.feature_age_ms_p50 >= 100.0
-    assert summary.feature_age_steps_p50 is not None and summary.feature_age_steps_p50 >= 2
+    # never the current frame's; at the nominal 50 ms period, 100 ms is two frames.  A loaded
+    # machine stretches the loop's periods (seen: p50 age 1 frame beside a 2-worker evaluation),
+    # and then fewer frames span the same delay, so the frame bound holds only when the period did.
+    assert summary.feature_age_steps_p50 is not None and summary.feature_age_steps_p50 >= 1
+    if summary.period_ms_p99 is not None and summary.period_ms_p99 <= 55.0:
+        assert summary.feature_age_steps_p50 >= 2
