@@ -73,8 +73,8 @@ def summarise_grasps(records: Iterable[dict[str, Any]]) -> list[dict[str, Any]]:
     """Per (method, suite), over every d_max: how many episodes fell in each evaluation.grasp
     category, and the median distance of the first close from the target in failed episodes; of
     the episodes that never closed, how many came within NEAR_M of the target in xy (hovered by
-    it; None when no record has the approach, made before it existed) and their median nearest
-    approach.
+    it; None when no record of the group has the approach, made before it existed) and their
+    median nearest approach.
     Only records that carry a `grasp` summary (made since it exists) and whose first goal is a
     pick (a push closes the gripper in the air on purpose) count."""
     from evaluation.grasp import CATEGORIES, NEAR_M, classify
@@ -88,6 +88,7 @@ def summarise_grasps(records: Iterable[dict[str, Any]]) -> list[dict[str, Any]]:
     for (m, s), recs in groups.items():
         counts = dict.fromkeys(CATEGORIES, 0)
         misses, hover = [], []
+        kept = any(r["grasp"].get("approach") for r in recs)  # records made since the approach exists
         for r in recs:
             category = classify(bool(r["success"]), r["grasp"])
             counts[category] += 1
@@ -100,7 +101,7 @@ def summarise_grasps(records: Iterable[dict[str, Any]]) -> list[dict[str, Any]]:
         rows.append({"method": m, "suite": s, "episodes": len(recs), "d_max": sorted({int(r["d_max"]) for r in recs}),
                      "counts": counts,
                      "failed_first_close_median_cm": 100.0 * float(np.median(misses)) if misses else None,
-                     "no_close_near": sum(x <= NEAR_M for x in hover) if hover else None,
+                     "no_close_near": sum(x <= NEAR_M for x in hover) if kept else None,
                      "no_close_nearest_median_cm": 100.0 * float(np.median(hover)) if hover else None})
     order_m = _order({r["method"] for r in rows}, METHOD_ORDER)
     order_s = _order({r["suite"] for r in rows}, SUITE_ORDER)

@@ -102,4 +102,7 @@ def test_grasp_breakdown_counts_pick_episodes_by_category() -> None:
     assert row["counts"]["no_close"] == 3 and row["no_close_near"] == 2
     assert row["no_close_nearest_median_cm"] == pytest.approx(2.0)
     assert "| 0 | – | 2 (2.0 cm) |" in grasp_markdown(summarise(hovered))
+    closed = rec(False, first(0.01))
+    closed["grasp"]["approach"] = {"min_xy_m": 0.01, "dz_m": 0.0, "grip_max": 1.0}
+    assert summarise([closed])["grasp"][0]["no_close_near"] == 0  # kept, none never closed: 0, not "–"
     assert grasp_markdown(summarise(_recs("cloudedge", "spatial", 0, 0, [True]))) == ""
