@@ -17,4 +17,4 @@ def chunk_window(frames: np.ndarray, last: np.ndarray | int, chunk_len: int) -> 
         raise ValueError(f"chunk_len must be >= 1, got {chunk_len}")
     frames = np.asarray(frames, dtype=np.int64)
     idx = frames[:, None] + np.arange(chunk_len, dtype=np.int64)[None]
-    return np.minimum(idx, np.asarray(last, dtype=np.int64).reshape(-1, 1) if np.ndim(last) else int(last))
+    return np.minimum(idx, np.asarray(last, dtype=np.int64).reshape(-1, 1))  # a scalar broadcasts as (1, 1)

@@ -78,8 +78,7 @@ class GraspMonitor:
             a["grip_max"] = round(grip if a["grip_max"] is None else max(a["grip_max"], grip), 4)
         if closing and self._open:
             s["closes"] += 1
-            if s["first_close"] is None:
-                ee = env.controller.ee_pose(env.data)[0]
+            if s["first_close"] is None:  # ee was read above, for the approach
                 dist = {o.name: float(np.linalg.norm(ee[:2] - world.pos(o.name)[:2]))
                         for o in env.task.objects if o.kind not in FIXTURE_KINDS or o.name == self._target}
                 s["first_close"] = {"step": int(env.step_count), "ee_m": [round(float(v), 4) for v in ee],
