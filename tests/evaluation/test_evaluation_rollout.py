@@ -132,10 +132,22 @@ def test_in_blocks_passes_fixed_size_blocks_and_drops_the_padding() -> None:
         in_blocks(fn, torch.arange(2.0), None, rows=0)
 
 
+@pytest.fixture
+def one_torch_thread():
+    """What each sweep worker runs with (CLOUDEDGE_EVAL_THREADS=1).  With two threads the trunk's
+    convolutions at batch 1 split their work differently and differ from batch ≥ 2 by ≈ 1e-7."""
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)
+
+
 @pytest.mark.parametrize("name", ["single_path", "cloudedge"])
-def test_backbone_and_head_rows_do_not_depend_on_the_batch(tiny_checkpoints, name) -> None:
+def test_backbone_and_head_rows_do_not_depend_on_the_batch(tiny_checkpoints, name, one_torch_thread) -> None:
     """A row's h and action chunk are the same bits whatever rows share its pass and in which order
-    (a plain GEMM's are not: they depend on the row count), so a re-run reproduces every episode."""
+    (a plain GEMM's are not: they depend on the row count), so a re-run reproduces every episode.
+    At one thread, as in every sweep worker: at two, MKL splits a 6-row block's GEMM between the
+    threads and a row's bits depend on its position in the block (seen on an AMD EPYC, AVX2)."""
     runner = PolicyRunner(MethodSpec(name, str(tiny_checkpoints[name]), "vision" if name == "cloudedge" else "chunk"))
     rng = np.random.default_rng(0)
     frames = [{c: rng.integers(0, 256, (128, 128, 3), dtype=np.uint8) for c in ("agentview", "wrist")}
@@ -154,16 +166,6 @@ def test_backbone_and_head_rows_do_not_depend_on_the_batch(tiny_checkpoints, nam
         h, a = run(idx)
         for j, i in enumerate(idx):
             assert np.array_equal(h[j], h_all[i]) and np.array_equal(a[j], a_all[i]), (idx, i)
-
-
-@pytest.fixture
-def one_torch_thread():
-    """What each sweep worker runs with (CLOUDEDGE_EVAL_THREADS=1).  With two threads the trunk's
-    convolutions at batch 1 split their work differently and differ from batch ≥ 2 by ≈ 1e-7."""
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
 
 
 def test_an_episode_is_the_same_whatever_episodes_share_its_lock_step_batch(tiny_checkpoints,
