@@ -30,6 +30,7 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     import torch
 
+    from common.machine import machine_info
     from policy.efficientnet_lite import load_efficientnet_lite
 
     torch.set_num_threads(args.threads)
@@ -61,7 +62,7 @@ def main(argv: list[str] | None = None) -> int:
         fast, plain = (1000 * float(np.median(times[b])) for b in (True, False))
         rows.append({"batch": n, "pad_before_expand_ms": round(fast, 3), "pad_expanded_ms": round(plain, 3),
                      "speedup": round(plain / fast, 3), "identical": bool(torch.equal(outs[True], outs[False]))})
-    out = {"variant": args.variant, "threads": args.threads, "iters": args.iters, "rows": rows}
+    out = {"machine": machine_info(), "variant": args.variant, "threads": args.threads, "iters": args.iters, "rows": rows}
     if args.json:
         print(json.dumps(out, indent=1))
     else:

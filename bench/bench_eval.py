@@ -81,6 +81,7 @@ def main(argv: list[str] | None = None) -> int:
 
     from evaluation.methods import resolve_methods
     from evaluation.rollout import MODEL_BLOCK_ROWS, EpisodeJob, PolicyRunner
+    from common.machine import machine_info
     from sim.tasks import suite_tasks
 
     torch.set_num_threads(args.threads)
@@ -89,7 +90,7 @@ def main(argv: list[str] | None = None) -> int:
     tasks = [t.task_id for t in suite_tasks(args.suite)[:2]]
     jobs = [EpisodeJob(args.suite, tasks[e % 2], args.d_max, 0, e // 2) for e in range(args.episodes)]
     out: dict[str, Any] = {"d_max": args.d_max, "episodes": args.episodes, "max_steps": args.max_steps,
-                           "rounds": args.rounds, "methods": {}}
+                           "rounds": args.rounds, "machine": machine_info(), "methods": {}}
     for spec in resolve_methods(args.methods.split(","), overrides=overrides):
         runner = PolicyRunner(spec)
         modes = ("eager", "lazy") + (("unblocked",) if args.unblocked else ())

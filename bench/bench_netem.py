@@ -24,7 +24,6 @@ import argparse
 import dataclasses
 import json
 import os
-import platform
 import sys
 import time
 from typing import Any
@@ -33,6 +32,7 @@ import numpy as np
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
+from common.machine import machine_info  # noqa: E402
 from netem.engine import NetemEngine  # noqa: E402
 from netem.profiles import DIRECTIONS, Profile, named_profile  # noqa: E402
 from netem.stats import KS_TOLERANCE_MS, ks_critical_value, ks_statistic, percentiles_ms  # noqa: E402
@@ -241,7 +241,7 @@ def main(argv: list[str] | None = None) -> int:
     ]
     result = {
         "command": " ".join(["python", *sys.argv]),
-        "machine": {"cpus": os.cpu_count(), "python": platform.python_version(), "platform": platform.platform(),
+        "machine": {**machine_info(),
                     "loadavg_1min_per_repeat": loads, "scheduling": current_policy()},
         "samples_per_repeat": args.samples,
         "repeat": args.repeat,

@@ -70,6 +70,7 @@ def main(argv: list[str] | None = None) -> int:
     import torch
 
     sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+    from common.machine import machine_info
     from policy.config import preset
     from policy.inference import EdgePolicy, TokenCloudBackbone, load_cloud_backbone, load_edge_policy
     from policy.model import PolicyModel
@@ -122,7 +123,7 @@ def main(argv: list[str] | None = None) -> int:
                 edge.model.act(ht, z, None)
 
         head_stats = _time(head_only, args.iters)
-    result = {"source": source, "head": edge.cfg.head, "edge_encoder": edge.cfg.edge_encoder,
+    result = {"machine": machine_info(), "source": source, "head": edge.cfg.head, "edge_encoder": edge.cfg.edge_encoder,
               "edge_cameras": list(edge.cfg.edge_cameras), "edge_feature": edge.cfg.edge_feature, "image_px": 128,
               "edge_step": {"threads": args.threads, **edge_stats},
               "edge_head_only": head_stats and {"threads": args.threads, **head_stats},

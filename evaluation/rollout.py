@@ -25,6 +25,7 @@ from typing import Any
 import numpy as np
 import torch
 
+from common.machine import cpu_model
 from evaluation.delay import DelaySampler, env_seed, episode_rng
 from evaluation.errors import EvalConfigError
 from evaluation.grasp import GraspMonitor
@@ -125,6 +126,8 @@ class PolicyRunner:
         self.cfg = self.model.cfg
         self.version = model_version(config)
         self.weights_sha = weights_sha(Path(spec.checkpoint))
+        # where the records' bits came from: kernels (and so borderline episodes) differ between CPUs
+        self.host: dict[str, str] = {"cpu_model": cpu_model(), "cpu_capability": torch.backends.cpu.get_cpu_capability()}
         if spec.mode == "vision" and self.cfg.head != "vision":
             raise EvalConfigError(f"method {spec.name}: mode 'vision' needs a vision-head checkpoint, "
                                   f"{spec.checkpoint} has head={self.cfg.head!r}")
@@ -446,6 +449,7 @@ def run_episodes(runner: PolicyRunner, jobs: Iterable[EpisodeJob], pool: EnvPool
                    "wall_s": round(time.monotonic() - s.started, 3), "checkpoint": spec.checkpoint,
                    "model_version": runner.version, "weights_sha": runner.weights_sha,
                    "block_rows": runner.block_rows,  # absent in records made before fixed blocks existed
+                   "host": {**runner.host, "torch_threads": torch.get_num_threads()},  # absent before the 11th session
                    "grasp": s.env.grasp.summary()}  # evaluation.grasp; absent in records made before it
             if s.trace is not None:  # frames as plain dicts of what was read: a trace outlives the env
                 frozen: dict[int, dict[str, np.ndarray]] = {}

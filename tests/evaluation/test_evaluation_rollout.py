@@ -64,6 +64,8 @@ def test_chunk_mode_queries_every_exec_horizon_and_vlash_uses_current_proprio(ti
     for rec in recs:
         assert [q["t"] for q in rec["trace"]] == [0, 4, 8]
         assert rec["queries"] == 3
+        assert rec["host"]["torch_threads"] == torch.get_num_threads() and rec["host"]["cpu_model"]
+        assert rec["host"]["cpu_capability"] == torch.backends.cpu.get_cpu_capability()
     recs = _trace(MethodSpec("vl", str(ckpt), "chunk", exec_horizon=1, backbone_proprio="current"), d_max=5, steps=5, episodes=1)
     edge = load_edge_policy(ckpt)
     for q in recs[0]["trace"][1:]:
