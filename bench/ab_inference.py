@@ -13,6 +13,13 @@ torch thread).  Variants:
           first: a re-planning head whose chunks keep saying "close in 2-3 steps" never closes
           with entry 0 (the edge loop executes one action per step; vision-head methods only)
   gripmean  the executed gripper command is the mean of the chunk's gripper entries
+  dwellN  commit to a gripper change the chunk keeps predicting while the arm is still: if for the
+          last N steps (default 8) the EE stayed within a 4 mm box while every chunk said the
+          same change later than entry 0 (open now, close later: close; closed now, open
+          later: open), the executed gripper command is that change for the next 7 steps (the
+          expert's close_steps), then the head's own again.  The expert closes after 25 steps in
+          "descend" whatever the distance; a memoryless head cannot count, so it hovers with
+          "close in 2-3 steps" forever.  `dwellcloseN`: the close only
   te      ACT-style temporal ensembling of the vision head's chunks: the executed action is the
           weighted mean of the predictions for this step from the last chunk_len queries,
           weight exp(−m·i) with i = 0 the oldest (ACT's m = 0.01; `te0.1` sets m = 0.1)
@@ -76,6 +83,42 @@ def patch(variant: str) -> None:
 
         ro.PolicyRunner.act = act_grip  # type: ignore[method-assign]
         return
+    if variant.startswith("dwell"):
+        mode = variant[5:]
+        close_only = mode.startswith("close")
+        mode = mode[5:] if close_only else mode
+        if mode and not mode.isdigit():
+            raise SystemExit(f"variant {variant!r}: expected dwell[close][N] with N an integer")
+        window = int(mode or 8)
+        box_m, latch_steps = 0.004, 7
+        answer = ro._answer
+        state: dict[int, dict[str, Any]] = {}  # id(slot) → recent EE positions and intents, latch
+
+        def answer_dwell(runner: Any, queries: list) -> None:
+            answer(runner, queries)
+            for slot, _, _ in queries:
+                if slot.t == 0 or id(slot) not in state:
+                    state[id(slot)] = {"ee": [], "intent": [], "latch": 0, "cmd": 0.0}  # a new episode
+                st = state[id(slot)]
+                grip = slot.chunk[:, 6]
+                # the change the chunk predicts and entry 0 does not execute: +1 close, -1 open, 0 none
+                intent = (1 if grip[0] < 0 and grip.max() >= 0 else
+                          -1 if grip[0] >= 0 and grip.min() < 0 and not close_only else 0)
+                st["ee"] = (st["ee"] + [slot.history.obs[slot.t]["proprio"][:3].copy()])[-window:]
+                st["intent"] = (st["intent"] + [intent])[-window:]
+                ee = np.stack(st["ee"])
+                if (st["latch"] == 0 and intent != 0 and len(st["ee"]) == window
+                        and all(i == intent for i in st["intent"])
+                        and float(np.linalg.norm(ee.max(0) - ee.min(0))) < box_m):
+                    st["latch"], st["cmd"] = latch_steps, float(intent)
+                    st["ee"], st["intent"] = [], []
+                if st["latch"] > 0:
+                    st["latch"] -= 1
+                    slot.chunk = slot.chunk.copy()
+                    slot.chunk[0, 6] = st["cmd"]
+
+        ro._answer = answer_dwell  # type: ignore[assignment]
+        return
     if variant.startswith("te"):
         m = float(variant[2:] or 0.01)
         answer = ro._answer
@@ -95,7 +138,7 @@ def patch(variant: str) -> None:
 
         ro._answer = answer_ensembled  # type: ignore[assignment]
         return
-    raise SystemExit(f"variant {variant!r} unknown; valid: raw, jpeg, bin, gripK, gripmean, te[M]")
+    raise SystemExit(f"variant {variant!r} unknown; valid: raw, jpeg, bin, gripK, gripmean, dwell[close][N], te[M]")
 
 
 def main(argv: list[str]) -> int:
