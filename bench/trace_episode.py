@@ -27,10 +27,6 @@ from typing import Any
 import numpy as np
 
 
-def _site(goal: Any) -> str | None:
-    return getattr(goal, "receptacle", None) or getattr(goal, "plate", None) or getattr(goal, "base", None)
-
-
 def main(argv: list[str]) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--ckpt", required=True, help="a vision-head (CloudEdge) checkpoint dir")
@@ -52,6 +48,7 @@ def main(argv: list[str]) -> int:
     from evaluation.grasp import classify
     from evaluation.methods import MethodSpec
     from evaluation.rollout import CameraEnv, EnvPool, EpisodeJob, PolicyRunner, run_episodes
+    from sim.tasks import goal_site
 
     log: list[dict[str, Any]] = []
 
@@ -59,10 +56,10 @@ def main(argv: list[str]) -> int:
         def step(self, action: np.ndarray) -> Any:
             out = super().step(action)
             env, goal = self.env, self.env.task.goals[0]
-            site = _site(goal)
+            site = goal_site(goal)
             log.append({"t": env.step_count, "ee_m": env.controller.ee_pose(env.data)[0].tolist(),
                         "target_m": env.world.pos(goal.obj).tolist(),
-                        "site_m": env.world.pos(site).tolist() if site else None,
+                        "site_m": env.world.pos(site).tolist(),
                         "grip": float(action[6]), "fingers_m": float(np.sum(env.world.finger_qpos_m()))})
             return out
 
@@ -83,7 +80,7 @@ def main(argv: list[str]) -> int:
             print(f"  last entry says close at {int((before[:, -1] >= 0).sum())} of {len(before)} steps")
         for e in log[::args.every] if args.every else []:
             ee, tgt = np.array(e["ee_m"]), np.array(e["target_m"])
-            site = "" if e["site_m"] is None else f" site-target_xy={np.round(np.array(e['site_m'])[:2] - tgt[:2], 3)}"
+            site = f" site-target_xy={np.round(np.array(e['site_m'])[:2] - tgt[:2], 3)}"
             print(f"  t={e['t']:3d} ee={np.round(ee, 3)} target-ee={np.round(tgt - ee, 3)}{site} "
                   f"grip={e['grip']:+.2f} fingers={e['fingers_m']:.3f}")
         report[spec] = {"success": rec["success"], "category": category, "grasp": rec["grasp"],

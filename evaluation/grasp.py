@@ -8,7 +8,10 @@ lifted, and how often the gripper was opened after that (a policy that lifts but
 fails differently from one that drops or misplaces).  Until the first close it also keeps the
 approach: the nearest the end effector came to the target in xy, its height above the target's
 centre there, and the largest gripper command (a policy that hovers over the cube with the command
-just short of closing fails differently from one that never got there).  `classify` turns one episode's summary into the failure category the
+just short of closing fails differently from one that never got there).  At the first open after
+the lift it keeps the release: how far the target was from the goal's place site in xy and how
+high above its start (a policy that lets go short of the plate fails differently from one that
+drops the cube on the way).  `classify` turns one episode's summary into the failure category the
 report tabulates (docs/results.md, "Where the grasps go")."""
 
 from __future__ import annotations
@@ -18,6 +21,7 @@ from typing import Any
 import numpy as np
 
 from sim.scene import FIXTURE_KINDS
+from sim.tasks import goal_site
 
 # The expert closes with the EE within ~1 cm of the cube's centre; the shipped policy's 20
 # successful picks in the 80 gate episodes first closed 0.5-2.5 cm from it.  Farther is a miss.
@@ -50,10 +54,11 @@ class GraspMonitor:
         env = self._env
         goal = env.task.goals[0]
         self._target = goal.obj
+        self._site = goal_site(goal)
         self._z0 = float(env.world.pos(goal.obj)[2])
         self._open = True
         self._summary = {"target": goal.obj, "goal": type(goal).__name__, "closes": 0, "first_close": None,
-                         "target_lift_max_m": 0.0, "opens_after_lift": 0,
+                         "target_lift_max_m": 0.0, "opens_after_lift": 0, "first_release": None,
                          "approach": {"min_xy_m": None, "dz_m": None, "grip_max": None}}
 
     def observe(self, action: np.ndarray) -> None:
@@ -61,7 +66,8 @@ class GraspMonitor:
         note the EE position's xy distance to every object; track the target's height, and count
         open commands (grip < 0 after a close one) once it has been lifted.  Up to the first close,
         keep the approach's nearest xy distance to the target, the EE height above it there, and
-        the largest gripper command."""
+        the largest gripper command; at the first open after the lift, the target's xy distance to
+        the place site and its height above its start."""
         if not self._summary:
             raise RuntimeError("GraspMonitor.observe before reset")
         env, s = self._env, self._summary
@@ -86,14 +92,21 @@ class GraspMonitor:
                                     "nearest": min(dist, key=dist.__getitem__)}
         if not closing and not self._open and s["target_lift_max_m"] >= LIFTED_M:
             s["opens_after_lift"] += 1
+            if s["first_release"] is None:
+                target = world.pos(self._target)
+                s["first_release"] = {
+                    "step": int(env.step_count),
+                    "site_xy_m": round(float(np.linalg.norm(target[:2] - world.pos(self._site)[:2])), 4),
+                    "target_dz_m": round(float(target[2]) - self._z0, 4)}
         self._open = not closing
         lift = float(world.pos(self._target)[2]) - self._z0
         s["target_lift_max_m"] = round(max(s["target_lift_max_m"], lift), 4)
 
     def summary(self) -> dict[str, Any]:
         s = dict(self._summary)
-        if "approach" in s:
-            s["approach"] = dict(s["approach"])
+        for key in ("approach", "first_release"):
+            if s.get(key) is not None:
+                s[key] = dict(s[key])
         return s
 
 

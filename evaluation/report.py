@@ -74,7 +74,9 @@ def summarise_grasps(records: Iterable[dict[str, Any]]) -> list[dict[str, Any]]:
     category, and the median distance of the first close from the target in failed episodes; of
     the episodes that never closed, how many came within NEAR_M of the target in xy (hovered by
     it; None when no record of the group has the approach, made before it existed) and their
-    median nearest approach.
+    median nearest approach; of the episodes that lifted the target, let go and did not finish, the
+    median distance from the target to the place site at the first release (None when no record of
+    the group has the release, made before it existed).
     Only records that carry a `grasp` summary (made since it exists) and whose first goal is a
     pick (a push closes the gripper in the air on purpose) count."""
     from evaluation.grasp import CATEGORIES, NEAR_M, classify
@@ -87,7 +89,7 @@ def summarise_grasps(records: Iterable[dict[str, Any]]) -> list[dict[str, Any]]:
     rows = []
     for (m, s), recs in groups.items():
         counts = dict.fromkeys(CATEGORIES, 0)
-        misses, hover = [], []
+        misses, hover, released = [], [], []
         kept = any(r["grasp"].get("approach") for r in recs)  # records made since the approach exists
         for r in recs:
             category = classify(bool(r["success"]), r["grasp"])
@@ -98,11 +100,15 @@ def summarise_grasps(records: Iterable[dict[str, Any]]) -> list[dict[str, Any]]:
             approach = r["grasp"].get("approach")
             if category == "no_close" and approach and approach["min_xy_m"] is not None:
                 hover.append(approach["min_xy_m"])
+            release = r["grasp"].get("first_release")
+            if category == "lifted" and release:
+                released.append(release["site_xy_m"])
         rows.append({"method": m, "suite": s, "episodes": len(recs), "d_max": sorted({int(r["d_max"]) for r in recs}),
                      "counts": counts,
                      "failed_first_close_median_cm": 100.0 * float(np.median(misses)) if misses else None,
                      "no_close_near": sum(x <= NEAR_M for x in hover) if kept else None,
-                     "no_close_nearest_median_cm": 100.0 * float(np.median(hover)) if hover else None})
+                     "no_close_nearest_median_cm": 100.0 * float(np.median(hover)) if hover else None,
+                     "lifted_release_site_median_cm": 100.0 * float(np.median(released)) if released else None})
     order_m = _order({r["method"] for r in rows}, METHOD_ORDER)
     order_s = _order({r["suite"] for r in rows}, SUITE_ORDER)
     return sorted(rows, key=lambda r: (order_m.index(r["method"]), order_s.index(r["suite"])))
@@ -117,8 +123,9 @@ def grasp_markdown(summary: dict[str, Any]) -> str:
         return ""
     head = ("| Method | suite | episodes | " + " | ".join(CATEGORY_LABELS[c] for c in CATEGORIES)
             + " | failed: first close from target, median "
-            + f"| never closed: came within {NEAR_M * 100:.1f} cm (nearest, median) |")
-    lines = [head, "|" + "---|" * (len(CATEGORIES) + 5)]
+            + f"| never closed: came within {NEAR_M * 100:.1f} cm (nearest, median) "
+            + "| lifted, opened: target from the place site at the first release, median |")
+    lines = [head, "|" + "---|" * (len(CATEGORIES) + 6)]
 
     def cm(v: float | None) -> str:
         return "–" if v is None else f"{v:.1f} cm"
@@ -128,13 +135,16 @@ def grasp_markdown(summary: dict[str, Any]) -> str:
         hover = "–" if near is None else f"{near} ({cm(r['no_close_nearest_median_cm'])})"
         lines.append(f"| {LABELS.get(r['method'], r['method'])} | {r['suite']} | {r['episodes']} | "
                      + " | ".join(str(r["counts"][c]) for c in CATEGORIES)
-                     + f" | {cm(r['failed_first_close_median_cm'])} | {hover} |")
+                     + f" | {cm(r['failed_first_close_median_cm'])} | {hover} "
+                     + f"| {cm(r.get('lifted_release_site_median_cm'))} |")
     lines.append("")
     lines.append("Episodes per category, pooled over d_max " + ", ".join(
         sorted({str(d) for r in rows for d in r["d_max"]}, key=int)) + "; pick tasks only (a push closes the "
         "gripper in the air on purpose), from the simulator's ground truth at the first close command "
         "(evaluation/grasp.py); the last column counts the never-closed episodes whose end effector came "
-        "that near the target in xy ('–' for records made before the approach was kept).")
+        "that near the target in xy ('–' for records made before the approach was kept); the last, how far "
+        "from the place site's centre the target was when the gripper first opened after lifting it, in the "
+        "episodes that then did not finish ('–': none, or records made before the release was kept).")
     return "\n".join(lines)
 
 

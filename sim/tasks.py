@@ -68,6 +68,19 @@ class PushTo:
 Goal = PlaceIn | PlaceOn | StackOn | PushTo
 
 
+def goal_site(goal: Goal) -> str:
+    """The object a goal brings its `obj` to: the receptacle, plate, base cube or zone."""
+    if isinstance(goal, PlaceIn):
+        return goal.receptacle
+    if isinstance(goal, PlaceOn):
+        return goal.plate
+    if isinstance(goal, StackOn):
+        return goal.base
+    if isinstance(goal, PushTo):
+        return goal.zone
+    raise TypeError(f"not a goal: {goal!r}")
+
+
 @dataclass(frozen=True)
 class Perturbation:
     """The pilot's dynamic variant: the target fixture slides during reaching."""

@@ -34,11 +34,15 @@ def test_the_expert_closes_on_its_target_and_lifts_it() -> None:
         a = g["approach"]  # up to and including the first close command
         assert a["min_xy_m"] <= first["target_xy_m"] and a["grip_max"] >= 0.0
         assert abs(a["dz_m"]) < 0.03  # it closed at grasp height, not at the hover height above
+        release = g["first_release"]  # at the plate, lowered: the cube over its centre, near the table
+        assert release["step"] > first["step"] and release["site_xy_m"] < 0.02
+        assert 0.0 <= release["target_dz_m"] < LIFTED_M
         assert classify(True, g) == "success" and classify(False, g) == "lifted"
         assert rest  # the other red cube is a candidate for "nearest", the bowl and plate are not
         env.reset(1)  # a new episode starts from nothing
         assert env.grasp.summary()["first_close"] is None and env.grasp.summary()["closes"] == 0
         assert env.grasp.summary()["approach"] == {"min_xy_m": None, "dz_m": None, "grip_max": None}
+        assert env.grasp.summary()["first_release"] is None
     finally:
         env.close()
 

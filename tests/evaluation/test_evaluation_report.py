@@ -93,7 +93,7 @@ def test_grasp_breakdown_counts_pick_episodes_by_category() -> None:
     # failed episodes with a close: 5, 4, 8, 1, 1 cm → median 4 cm
     assert rows[0]["failed_first_close_median_cm"] == pytest.approx(4.0)
     md = grasp_markdown(summarise(recs))
-    assert "| CloudEdge | spatial | 7 | 1 | 1 | 1 | 2 | 1 | 0 | 1 | 4.0 cm | – |" in md  # no approach kept
+    assert "| CloudEdge | spatial | 7 | 1 | 1 | 1 | 2 | 1 | 0 | 1 | 4.0 cm | – | – |" in md  # no approach kept
     # the never-closed split: two hovered within 2.5 cm (1.5, 2.0), one stayed 6 cm away
     hovered = [rec(False, None) for _ in range(3)]
     for r, xy in zip(hovered, (0.015, 0.02, 0.06)):
@@ -101,8 +101,20 @@ def test_grasp_breakdown_counts_pick_episodes_by_category() -> None:
     row = summarise(hovered)["grasp"][0]
     assert row["counts"]["no_close"] == 3 and row["no_close_near"] == 2
     assert row["no_close_nearest_median_cm"] == pytest.approx(2.0)
-    assert "| 0 | – | 2 (2.0 cm) |" in grasp_markdown(summarise(hovered))
+    assert "| 0 | – | 2 (2.0 cm) | – |" in grasp_markdown(summarise(hovered))
     closed = rec(False, first(0.01))
     closed["grasp"]["approach"] = {"min_xy_m": 0.01, "dz_m": 0.0, "grip_max": 1.0}
     assert summarise([closed])["grasp"][0]["no_close_near"] == 0  # kept, none never closed: 0, not "–"
+    # the release of lifted-and-opened failures: 6 and 2 cm from the place site → median 4 cm; a held
+    # episode (never opened) and a success do not count
+    let_go = [rec(False, first(0.01), 0.12) for _ in range(2)] + [rec(True, first(0.01), 0.12)]
+    for r, xy in zip(let_go, (0.06, 0.02, 0.005)):
+        r["grasp"]["opens_after_lift"] = 1
+        r["grasp"]["first_release"] = {"step": 80, "site_xy_m": xy, "target_dz_m": 0.03}
+    held = rec(False, first(0.01), 0.12)
+    held["grasp"].update(opens_after_lift=0, first_release=None)
+    row = summarise([*let_go, held])["grasp"][0]
+    assert row["counts"]["lifted"] == 2 and row["counts"]["held"] == 1
+    assert row["lifted_release_site_median_cm"] == pytest.approx(4.0)
+    assert grasp_markdown(summarise([*let_go, held])).splitlines()[2].endswith("| 4.0 cm |")
     assert grasp_markdown(summarise(_recs("cloudedge", "spatial", 0, 0, [True]))) == ""

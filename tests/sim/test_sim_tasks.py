@@ -65,3 +65,15 @@ def test_layouts_vary_with_seed() -> None:
     a = task.layout(np.random.default_rng(0))
     b = task.layout(np.random.default_rng(1))
     assert a["red_cube"] != b["red_cube"]
+
+
+def test_every_goal_names_a_site_among_its_task_objects() -> None:
+    from sim.tasks import PlaceIn, PushTo, goal_site
+
+    for task in TASKS.values():
+        names = {o.name for o in task.objects}
+        for goal in task.goals:
+            assert goal_site(goal) in names and goal_site(goal) != goal.obj, (task.task_id, goal)
+    assert goal_site(PlaceIn("cube_a", "bowl")) == "bowl" and goal_site(PushTo("red_cube", "green_zone")) == "green_zone"
+    with pytest.raises(TypeError, match="not a goal"):
+        goal_site("bowl")  # type: ignore[arg-type]
