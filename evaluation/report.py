@@ -76,7 +76,8 @@ def summarise_grasps(records: Iterable[dict[str, Any]]) -> list[dict[str, Any]]:
     it; None when no record of the group has the approach, made before it existed) and their
     median nearest approach; of the episodes that lifted the target, let go and did not finish, the
     median distance from the target to the place site at the first release (None when no record of
-    the group has the release, made before it existed).
+    the group has the release, made before it existed); of the misses, the median offset of the
+    target from the hand along the way there (short) and across it (left), None before it existed.
     Only records that carry a `grasp` summary (made since it exists) and whose first goal is a
     pick (a push closes the gripper in the air on purpose) count."""
     from evaluation.grasp import CATEGORIES, NEAR_M, classify
@@ -89,7 +90,7 @@ def summarise_grasps(records: Iterable[dict[str, Any]]) -> list[dict[str, Any]]:
     rows = []
     for (m, s), recs in groups.items():
         counts = dict.fromkeys(CATEGORIES, 0)
-        misses, hover, released = [], [], []
+        misses, hover, released, offsets = [], [], [], []
         kept = any(r["grasp"].get("approach") for r in recs)  # records made since the approach exists
         for r in recs:
             category = classify(bool(r["success"]), r["grasp"])
@@ -97,6 +98,8 @@ def summarise_grasps(records: Iterable[dict[str, Any]]) -> list[dict[str, Any]]:
             first = r["grasp"]["first_close"]
             if not r["success"] and first is not None:
                 misses.append(first["target_xy_m"])
+            if category == "missed" and "short_m" in first:
+                offsets.append((first["short_m"], first["left_m"]))
             approach = r["grasp"].get("approach")
             if category == "no_close" and approach and approach["min_xy_m"] is not None:
                 hover.append(approach["min_xy_m"])
@@ -108,7 +111,9 @@ def summarise_grasps(records: Iterable[dict[str, Any]]) -> list[dict[str, Any]]:
                      "failed_first_close_median_cm": 100.0 * float(np.median(misses)) if misses else None,
                      "no_close_near": sum(x <= NEAR_M for x in hover) if kept else None,
                      "no_close_nearest_median_cm": 100.0 * float(np.median(hover)) if hover else None,
-                     "lifted_release_site_median_cm": 100.0 * float(np.median(released)) if released else None})
+                     "lifted_release_site_median_cm": 100.0 * float(np.median(released)) if released else None,
+                     "missed_short_median_cm": 100.0 * float(np.median([a for a, _ in offsets])) if offsets else None,
+                     "missed_left_median_cm": 100.0 * float(np.median([c for _, c in offsets])) if offsets else None})
     order_m = _order({r["method"] for r in rows}, METHOD_ORDER)
     order_s = _order({r["suite"] for r in rows}, SUITE_ORDER)
     return sorted(rows, key=lambda r: (order_m.index(r["method"]), order_s.index(r["suite"])))
@@ -130,21 +135,31 @@ def grasp_markdown(summary: dict[str, Any]) -> str:
     def cm(v: float | None) -> str:
         return "–" if v is None else f"{v:.1f} cm"
 
+    def bias(r: dict[str, Any]) -> str:
+        short, left = r.get("missed_short_median_cm"), r.get("missed_left_median_cm")
+        if short is None or left is None:
+            return ""
+        return (f" (misses: {abs(short):.1f} {'short' if short >= 0 else 'past'}, "
+                f"{abs(left):.1f} {'right' if left >= 0 else 'left'})")
+
     for r in rows:
         near = r.get("no_close_near")
         hover = "–" if near is None else f"{near} ({cm(r['no_close_nearest_median_cm'])})"
         lines.append(f"| {LABELS.get(r['method'], r['method'])} | {r['suite']} | {r['episodes']} | "
                      + " | ".join(str(r["counts"][c]) for c in CATEGORIES)
-                     + f" | {cm(r['failed_first_close_median_cm'])} | {hover} "
+                     + f" | {cm(r['failed_first_close_median_cm'])}{bias(r)} | {hover} "
                      + f"| {cm(r.get('lifted_release_site_median_cm'))} |")
     lines.append("")
     lines.append("Episodes per category, pooled over d_max " + ", ".join(
         sorted({str(d) for r in rows for d in r["d_max"]}, key=int)) + "; pick tasks only (a push closes the "
         "gripper in the air on purpose), from the simulator's ground truth at the first close command "
-        "(evaluation/grasp.py); the last column counts the never-closed episodes whose end effector came "
-        "that near the target in xy ('–' for records made before the approach was kept); the last, how far "
-        "from the place site's centre the target was when the gripper first opened after lifting it, in the "
-        "episodes that then did not finish ('–': none, or records made before the release was kept).")
+        "(evaluation/grasp.py). In brackets after the failed-close median, the misses' median offset of the "
+        "hand from the target, split along the way from the hand's start to the target (short of it or past "
+        "it) and across that way (to its right or left), for records that keep it. The never-closed column "
+        "counts the episodes whose end effector came that near the target in xy ('–' for records made before "
+        "the approach was kept); the release column, how far from the place site's centre the target was "
+        "when the gripper first opened after lifting it, in the episodes that then did not finish ('–': none, "
+        "or records made before the release was kept).")
     return "\n".join(lines)
 
 
