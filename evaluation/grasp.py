@@ -3,8 +3,8 @@
 A `GraspMonitor` watches one episode of a FrankaEnv from the simulator's ground truth, which the
 policy never sees: the first goal's object, where the end effector was when the policy first
 commanded the gripper closed (its distance to that object, and which movable object was nearest:
-the fixtures (bowl, plate, basket, box, zone) are not candidates, and the offset split along and
-across the way from the EE's start to the target: a hand that stops short is biased, not noisy),
+the fixtures (bowl, plate, basket, box, zone) are not candidates, and the target's offset from the
+hand in world x, y: misses that lean one way are a bias, not noise),
 whether the object was ever lifted, and how often the gripper was opened after that (a policy that
 lifts but never lets go fails differently from one that drops or misplaces).  Until the first close it also keeps the
 approach: the nearest the end effector came to the target in xy, its height above the target's
@@ -57,9 +57,6 @@ class GraspMonitor:
         self._target = goal.obj
         self._site = goal_site(goal)
         self._z0 = float(env.world.pos(goal.obj)[2])
-        # the way to the target: from the EE's start to the target's start, in xy (unit vector)
-        way = env.world.pos(goal.obj)[:2] - env.controller.ee_pose(env.data)[0][:2]
-        self._way = way / max(float(np.linalg.norm(way)), 1e-9)
         self._open = True
         self._summary = {"target": goal.obj, "goal": type(goal).__name__, "closes": 0, "first_close": None,
                          "target_lift_max_m": 0.0, "opens_after_lift": 0, "first_release": None,
@@ -67,9 +64,8 @@ class GraspMonitor:
 
     def observe(self, action: np.ndarray) -> None:
         """After env.step(action): count close commands (grip ≥ 0 after an open one); at the first,
-        note the EE position's xy distance to every object and the target's offset from it along
-        the way from the EE's start to the target (`short_m` > 0: the hand stopped short) and
-        across it (`left_m` > 0: the target lies to the left of that way); track the target's height, and count
+        note the EE position's xy distance to every object and the target's offset from it
+        (`offset_xy_m`, target − EE in world x, y; x points away from the robot's base); track the target's height, and count
         open commands (grip < 0 after a close one) once it has been lifted.  Up to the first close,
         keep the approach's nearest xy distance to the target, the EE height above it there, and
         the largest gripper command; at the first open after the lift, the target's xy distance to
@@ -93,12 +89,10 @@ class GraspMonitor:
             if s["first_close"] is None:  # ee was read above, for the approach
                 dist = {o.name: float(np.linalg.norm(ee[:2] - world.pos(o.name)[:2]))
                         for o in env.task.objects if o.kind not in FIXTURE_KINDS or o.name == self._target}
-                off = target[:2] - ee[:2]  # target − EE, split along the way there and across it
                 s["first_close"] = {"step": int(env.step_count), "ee_m": [round(float(v), 4) for v in ee],
                                     "target_xy_m": round(dist[self._target], 4),
                                     "nearest": min(dist, key=dist.__getitem__),
-                                    "short_m": round(float(off @ self._way), 4),
-                                    "left_m": round(float(off @ np.array([-self._way[1], self._way[0]])), 4)}
+                                    "offset_xy_m": [round(float(v), 4) for v in target[:2] - ee[:2]]}
         if not closing and not self._open and s["target_lift_max_m"] >= LIFTED_M:
             s["opens_after_lift"] += 1
             if s["first_release"] is None:

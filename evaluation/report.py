@@ -76,8 +76,8 @@ def summarise_grasps(records: Iterable[dict[str, Any]]) -> list[dict[str, Any]]:
     it; None when no record of the group has the approach, made before it existed) and their
     median nearest approach; of the episodes that lifted the target, let go and did not finish, the
     median distance from the target to the place site at the first release (None when no record of
-    the group has the release, made before it existed); of the misses, the median offset of the
-    target from the hand along the way there (short) and across it (left), None before it existed.
+    the group has the release, made before it existed); of the misses, the per-axis median of the
+    target's offset from the hand (target − EE, world x and y; None before it existed).
     Only records that carry a `grasp` summary (made since it exists) and whose first goal is a
     pick (a push closes the gripper in the air on purpose) count."""
     from evaluation.grasp import CATEGORIES, NEAR_M, classify
@@ -98,8 +98,8 @@ def summarise_grasps(records: Iterable[dict[str, Any]]) -> list[dict[str, Any]]:
             first = r["grasp"]["first_close"]
             if not r["success"] and first is not None:
                 misses.append(first["target_xy_m"])
-            if category == "missed" and "short_m" in first:
-                offsets.append((first["short_m"], first["left_m"]))
+            if category == "missed" and "offset_xy_m" in first:
+                offsets.append(first["offset_xy_m"])
             approach = r["grasp"].get("approach")
             if category == "no_close" and approach and approach["min_xy_m"] is not None:
                 hover.append(approach["min_xy_m"])
@@ -112,8 +112,8 @@ def summarise_grasps(records: Iterable[dict[str, Any]]) -> list[dict[str, Any]]:
                      "no_close_near": sum(x <= NEAR_M for x in hover) if kept else None,
                      "no_close_nearest_median_cm": 100.0 * float(np.median(hover)) if hover else None,
                      "lifted_release_site_median_cm": 100.0 * float(np.median(released)) if released else None,
-                     "missed_short_median_cm": 100.0 * float(np.median([a for a, _ in offsets])) if offsets else None,
-                     "missed_left_median_cm": 100.0 * float(np.median([c for _, c in offsets])) if offsets else None})
+                     "missed_offset_median_cm": ([round(100.0 * float(v), 2) for v in np.median(offsets, axis=0)]
+                                                 if offsets else None)})
     order_m = _order({r["method"] for r in rows}, METHOD_ORDER)
     order_s = _order({r["suite"] for r in rows}, SUITE_ORDER)
     return sorted(rows, key=lambda r: (order_m.index(r["method"]), order_s.index(r["suite"])))
@@ -136,11 +136,8 @@ def grasp_markdown(summary: dict[str, Any]) -> str:
         return "–" if v is None else f"{v:.1f} cm"
 
     def bias(r: dict[str, Any]) -> str:
-        short, left = r.get("missed_short_median_cm"), r.get("missed_left_median_cm")
-        if short is None or left is None:
-            return ""
-        return (f" (misses: {abs(short):.1f} {'short' if short >= 0 else 'past'}, "
-                f"{abs(left):.1f} {'right' if left >= 0 else 'left'})")
+        off = r.get("missed_offset_median_cm")
+        return "" if off is None else f" (misses: target − hand x {off[0]:+.1f}, y {off[1]:+.1f})"
 
     for r in rows:
         near = r.get("no_close_near")
@@ -153,9 +150,9 @@ def grasp_markdown(summary: dict[str, Any]) -> str:
     lines.append("Episodes per category, pooled over d_max " + ", ".join(
         sorted({str(d) for r in rows for d in r["d_max"]}, key=int)) + "; pick tasks only (a push closes the "
         "gripper in the air on purpose), from the simulator's ground truth at the first close command "
-        "(evaluation/grasp.py). In brackets after the failed-close median, the misses' median offset of the "
-        "hand from the target, split along the way from the hand's start to the target (short of it or past "
-        "it) and across that way (to its right or left), for records that keep it. The never-closed column "
+        "(evaluation/grasp.py). In brackets after the failed-close median, the misses' per-axis median of the "
+        "target's offset from the hand in cm (world x points away from the robot's base, y to its left), for "
+        "records that keep it. The never-closed column "
         "counts the episodes whose end effector came that near the target in xy ('–' for records made before "
         "the approach was kept); the release column, how far from the place site's centre the target was "
         "when the gripper first opened after lifting it, in the episodes that then did not finish ('–': none, "

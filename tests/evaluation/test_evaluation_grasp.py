@@ -30,8 +30,8 @@ def test_the_expert_closes_on_its_target_and_lifts_it() -> None:
         assert g["target"] == target and g["goal"] == "PlaceOn" and g["closes"] >= 1
         first = g["first_close"]
         assert first["nearest"] == target and first["target_xy_m"] < NEAR_M and first["step"] > 0
-        # the offset split along / across the way there is the same offset
-        assert np.hypot(first["short_m"], first["left_m"]) == pytest.approx(first["target_xy_m"], abs=2e-4)
+        # target − EE in world xy: its length is the distance
+        assert np.hypot(*first["offset_xy_m"]) == pytest.approx(first["target_xy_m"], abs=2e-4)
         assert g["target_lift_max_m"] >= LIFTED_M and g["opens_after_lift"] >= 1  # it lets go at the plate
         a = g["approach"]  # up to and including the first close command
         assert a["min_xy_m"] <= first["target_xy_m"] and a["grip_max"] >= 0.0

@@ -117,12 +117,10 @@ def test_grasp_breakdown_counts_pick_episodes_by_category() -> None:
     assert row["counts"]["lifted"] == 2 and row["counts"]["held"] == 1
     assert row["lifted_release_site_median_cm"] == pytest.approx(4.0)
     assert grasp_markdown(summarise([*let_go, held])).splitlines()[2].endswith("| 4.0 cm |")
-    # the misses' bias: the hand 2 and 4 cm short, 1 and 3 cm to the right of the way → 3 short, 2 right
-    biased = [rec(False, dict(first(0.05), short_m=a, left_m=c)) for a, c in ((0.02, 0.01), (0.04, 0.03))]
+    # the misses' bias, per axis: target − hand (-2, 1) and (-4, 3) cm → medians -3, 2
+    biased = [rec(False, dict(first(0.05), offset_xy_m=xy)) for xy in ([-0.02, 0.01], [-0.04, 0.03])]
     row = summarise(biased)["grasp"][0]
-    assert row["missed_short_median_cm"] == pytest.approx(3.0) and row["missed_left_median_cm"] == pytest.approx(2.0)
-    assert "| 5.0 cm (misses: 3.0 short, 2.0 right) |" in grasp_markdown(summarise(biased))
-    past = [rec(False, dict(first(0.05), short_m=-0.01, left_m=-0.02))]
-    assert "(misses: 1.0 past, 2.0 left)" in grasp_markdown(summarise(past))
-    assert summarise(recs)["grasp"][0]["missed_short_median_cm"] is None  # records made before it
+    assert row["missed_offset_median_cm"] == pytest.approx([-3.0, 2.0])
+    assert "| 5.0 cm (misses: target − hand x -3.0, y +2.0) |" in grasp_markdown(summarise(biased))
+    assert summarise(recs)["grasp"][0]["missed_offset_median_cm"] is None  # records made before it
     assert grasp_markdown(summarise(_recs("cloudedge", "spatial", 0, 0, [True]))) == ""
