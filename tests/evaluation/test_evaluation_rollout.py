@@ -148,8 +148,8 @@ def one_torch_thread():
 def test_backbone_and_head_rows_do_not_depend_on_the_batch(tiny_checkpoints, name, one_torch_thread) -> None:
     """A row's h and action chunk are the same bits whatever rows share its pass and in which order
     (a plain GEMM's are not: they depend on the row count), so a re-run reproduces every episode.
-    At one thread, as in every sweep worker: at two, MKL splits a 6-row block's GEMM between the
-    threads and a row's bits depend on its position in the block (seen on an AMD EPYC, AVX2)."""
+    At one thread, as in every sweep worker: at two, a row's bits depended on its position in a
+    6-row block on an AMD EPYC (AVX2), presumably as the GEMM splits its rows between the threads."""
     runner = PolicyRunner(MethodSpec(name, str(tiny_checkpoints[name]), "vision" if name == "cloudedge" else "chunk"))
     rng = np.random.default_rng(0)
     frames = [{c: rng.integers(0, 256, (128, 128, 3), dtype=np.uint8) for c in ("agentview", "wrist")}
