@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import os
 import platform
+from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
@@ -31,3 +32,15 @@ def machine_info() -> dict[str, Any]:
     """{"cpu_model", "cpus", "python", "platform"}: plain JSON values."""
     return {"cpu_model": cpu_model(), "cpus": os.cpu_count(), "python": platform.python_version(),
             "platform": platform.platform()}
+
+
+def host_label(host: Mapping[str, Any] | None) -> str:
+    """One line for an evaluation record's `host` ({"cpu_model", "cpu_capability", "torch_threads"}):
+    "AMD EPYC (AVX2, 1 torch thread)"; "host not recorded" for records made before it existed."""
+    if not host:
+        return "host not recorded"
+    threads = host.get("torch_threads")
+    detail = [str(host["cpu_capability"])] if host.get("cpu_capability") else []
+    if threads is not None:
+        detail.append(f"{threads} torch thread{'s' if threads != 1 else ''}")
+    return f"{host.get('cpu_model', 'unknown CPU')}" + (f" ({', '.join(detail)})" if detail else "")

@@ -66,7 +66,30 @@ def summarise(records: Iterable[dict[str, Any]]) -> dict[str, Any]:
             curve["retention_pct"] = 100.0 * float(rel[-1])
             curve["retention_at_d_max"] = full[-1]
         curves[m] = curve
-    return {"cells": cells, "methods": methods, "curves": curves, "grasp": summarise_grasps(records)}
+    return {"cells": cells, "methods": methods, "curves": curves, "grasp": summarise_grasps(records),
+            "hosts": summarise_hosts(records)}
+
+
+def summarise_hosts(records: Iterable[dict[str, Any]]) -> list[dict[str, Any]]:
+    """[{"host": label, "records": n}], most records first: which machines the results came from
+    (evaluation.rollout records `host`; kernels, and so borderline episodes, differ between CPUs)."""
+    from collections import Counter
+
+    from common.machine import host_label
+
+    counts = Counter(host_label(r.get("host")) for r in records)
+    return [{"host": h, "records": n} for h, n in counts.most_common()]
+
+
+def hosts_line(summary: dict[str, Any]) -> str:
+    """"Records from: …" for a table's footnote ('' for a summary made before hosts were kept)."""
+    hosts = summary.get("hosts") or []
+    if not hosts:
+        return ""
+    text = "Records from: " + "; ".join(f"{h['host']} ×{h['records']}" for h in hosts) + "."
+    if len(hosts) > 1:
+        text += " Mixed hosts: borderline episodes can differ between them."
+    return text
 
 
 def summarise_grasps(records: Iterable[dict[str, Any]]) -> list[dict[str, Any]]:
@@ -199,7 +222,8 @@ def table1_markdown(summary: dict[str, Any], d_values: Sequence[int] = TABLE1_D_
     n = sorted({c["episodes"] // max(1, c["seeds"]) for c in summary["cells"] if c["method"] in methods})
     lines.append("")
     lines.append(f"Success % per suite; episodes per cell per seed: {', '.join(map(str, n))}; "
-                 "CloudEdge cells with several evaluation seeds show mean ± std across seeds.")
+                 "CloudEdge cells with several evaluation seeds show mean ± std across seeds."
+                 + (" " + hosts_line(summary) if hosts_line(summary) else ""))
     return "\n".join(lines)
 
 

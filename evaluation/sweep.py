@@ -12,7 +12,7 @@ import subprocess
 import sys
 import threading
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -118,6 +118,10 @@ def run_sweep(cfg: SweepConfig, out_dir: Path, progress: bool = True,
     t0 = time.monotonic()
     with ResultsStore(out_dir / RESULTS_FILE) as store:
         _check_versions(cfg, store)
+        here = current_host_label()
+        for label, n in other_hosts(store.records.values(), here).items():
+            logger.warning("sweep: %d stored records in %s come from %s, this machine is %s: borderline "
+                           "episodes can differ between them (the report lists the hosts)", n, out_dir, label, here)
         all_jobs = plan(cfg)
         todo = [(m, j) for m, j in all_jobs if _key(m, j) not in store]
         skipped = len(all_jobs) - len(todo)
@@ -146,6 +150,31 @@ def run_sweep(cfg: SweepConfig, out_dir: Path, progress: bool = True,
     wall = time.monotonic() - t0
     return {"planned": len(all_jobs), "skipped": skipped, "ran": done, "steps": steps,
             "wall_s": round(wall, 1), "steps_per_s": round(steps / wall, 1) if wall > 0 else None}
+
+
+def current_host_label() -> str:
+    """This machine as a record's `host` would describe it, at the workers' thread count."""
+    import torch
+
+    from common.machine import cpu_model, host_label
+    from evaluation.rollout import eval_threads
+
+    return host_label({"cpu_model": cpu_model(), "cpu_capability": torch.backends.cpu.get_cpu_capability(),
+                       "torch_threads": eval_threads()})
+
+
+def other_hosts(records: Iterable[dict[str, Any]], here: str) -> dict[str, int]:
+    """{host label: count} of the stored records made on another host than `here` (records made
+    before hosts were kept are not counted: nothing says where they ran)."""
+    from common.machine import host_label
+
+    out: dict[str, int] = {}
+    for r in records:
+        if r.get("host"):
+            label = host_label(r["host"])
+            if label != here:
+                out[label] = out.get(label, 0) + 1
+    return out
 
 
 def _check_versions(cfg: SweepConfig, store: ResultsStore) -> None:

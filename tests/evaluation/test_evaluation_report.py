@@ -33,6 +33,25 @@ def test_summary_numbers() -> None:
     assert "87.5 ± 12.5" in md and "not run" in md  # single_path has no goal / d=40 cells
 
 
+def test_the_summary_says_which_hosts_the_records_came_from() -> None:
+    amd = {"cpu_model": "AMD EPYC", "cpu_capability": "AVX2", "torch_threads": 1}
+    recs = _recs("cloudedge", "spatial", 0, 0, [True, False, True])
+    for r in recs[:2]:
+        r["host"] = amd
+    s = summarise(recs)
+    assert s["hosts"] == [{"host": "AMD EPYC (AVX2, 1 torch thread)", "records": 2},
+                          {"host": "host not recorded", "records": 1}]
+    md = table1_markdown(s)
+    assert "Records from: AMD EPYC (AVX2, 1 torch thread) ×2; host not recorded ×1. Mixed hosts" in md
+    one = summarise(recs[:2])
+    assert "Records from: AMD EPYC (AVX2, 1 torch thread) ×2." in table1_markdown(one)
+    assert "Mixed" not in table1_markdown(one)
+    from common.machine import host_label
+
+    assert host_label(dict(amd, torch_threads=2)) == "AMD EPYC (AVX2, 2 torch threads)"
+    assert host_label({"cpu_model": "X"}) == "X" and host_label(None) == "host not recorded"
+
+
 def test_update_doc_rewrites_only_marked_blocks(tmp_path) -> None:
     doc = tmp_path / "r.md"
     doc.write_text("intro\n<!-- BEGIN a -->\nold\n<!-- END a -->\nkeep me\n")

@@ -92,3 +92,21 @@ def test_resume_refuses_results_from_other_weights(tiny_checkpoints, tmp_path) -
                    "seed": 0, "episode": 0, "success": True, "steps": 3, "weights_sha": "0123456789ab"})
     with pytest.raises(ResultsStoreError, match="another --out"):
         run_sweep(_cfg(tiny_checkpoints, workers=0), tmp_path, progress=False)
+
+
+def test_resume_names_stored_records_from_other_hosts(monkeypatch) -> None:
+    import torch
+
+    from common.machine import cpu_model, host_label
+    from evaluation.sweep import current_host_label, other_hosts
+
+    monkeypatch.delenv("CLOUDEDGE_EVAL_THREADS", raising=False)
+    here = current_host_label()
+    assert here == host_label({"cpu_model": cpu_model(), "cpu_capability": torch.backends.cpu.get_cpu_capability(),
+                               "torch_threads": 1})
+    mine = {"cpu_model": cpu_model(), "cpu_capability": torch.backends.cpu.get_cpu_capability(), "torch_threads": 1}
+    intel = {"cpu_model": "Intel Xeon", "cpu_capability": "AVX512", "torch_threads": 1}
+    recs = [{"host": mine}, {"host": intel}, {"host": intel}, {"host": dict(mine, torch_threads=2)}, {}]
+    assert other_hosts(recs, here) == {"Intel Xeon (AVX512, 1 torch thread)": 2,
+                                       host_label(dict(mine, torch_threads=2)): 1}
+    assert other_hosts(recs[:1] + recs[-1:], here) == {}  # records without a host say nothing
