@@ -7,6 +7,7 @@ stored number says where it came from.
 
 from __future__ import annotations
 
+import functools
 import os
 import platform
 from collections.abc import Mapping
@@ -14,10 +15,13 @@ from pathlib import Path
 from typing import Any
 
 CPUINFO = Path("/proc/cpuinfo")
+NO_HOST = "host not recorded"  # host_label of a record made before records kept their host
 
 
+@functools.cache
 def cpu_model(cpuinfo: Path = CPUINFO) -> str:
-    """The first "model name" of /proc/cpuinfo, else `platform.processor()`, else "unknown"."""
+    """The first "model name" of /proc/cpuinfo, else `platform.processor()`, else "unknown" (read
+    once per path: it does not change while a process runs)."""
     try:
         for line in cpuinfo.read_text(errors="replace").splitlines():
             key, sep, value = line.partition(":")
@@ -38,7 +42,7 @@ def host_label(host: Mapping[str, Any] | None) -> str:
     """One line for an evaluation record's `host` ({"cpu_model", "cpu_capability", "torch_threads"}):
     "AMD EPYC (AVX2, 1 torch thread)"; "host not recorded" for records made before it existed."""
     if not host:
-        return "host not recorded"
+        return NO_HOST
     threads = host.get("torch_threads")
     detail = [str(host["cpu_capability"])] if host.get("cpu_capability") else []
     if threads is not None:

@@ -4,9 +4,9 @@ A `GraspMonitor` watches one episode of a FrankaEnv from the simulator's ground 
 policy never sees: the first goal's object, where the end effector was when the policy first
 commanded the gripper closed (its distance to that object, and which movable object was nearest:
 the fixtures (bowl, plate, basket, box, zone) are not candidates, and the target's offset from the
-hand in world x, y: misses that lean one way are a bias, not noise),
-whether the object was ever lifted, and how often the gripper was opened after that (a policy that
-lifts but never lets go fails differently from one that drops or misplaces).  Until the first close it also keeps the
+hand in world x, y: misses that lean one way are a bias, not noise), whether the object was ever
+lifted, and how often the gripper was opened after that (a policy that lifts but never lets go
+fails differently from one that drops or misplaces).  Until the first close it also keeps the
 approach: the nearest the end effector came to the target in xy, its height above the target's
 centre there, and the largest gripper command (a policy that hovers over the cube with the command
 just short of closing fails differently from one that never got there).  At the first open after
@@ -65,7 +65,8 @@ class GraspMonitor:
     def observe(self, action: np.ndarray) -> None:
         """After env.step(action): count close commands (grip ≥ 0 after an open one); at the first,
         note the EE position's xy distance to every object and the target's offset from it
-        (`offset_xy_m`, target − EE in world x, y; x points away from the robot's base); track the target's height, and count
+        (`offset_xy_m`, target − EE in world x, y; x points away from the robot's base); track the
+        target's height, and count
         open commands (grip < 0 after a close one) once it has been lifted.  Up to the first close,
         keep the approach's nearest xy distance to the target, the EE height above it there, and
         the largest gripper command; at the first open after the lift, the target's xy distance to

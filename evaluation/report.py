@@ -220,10 +220,11 @@ def table1_markdown(summary: dict[str, Any], d_values: Sequence[int] = TABLE1_D_
         lines.append(f"| {LABELS.get(m, m)} | " + " | ".join(_fmt(_cell(summary, m, s, d)) for d in ds for s in suites)
                      + " |")
     n = sorted({c["episodes"] // max(1, c["seeds"]) for c in summary["cells"] if c["method"] in methods})
+    hosts = hosts_line(summary)
     lines.append("")
     lines.append(f"Success % per suite; episodes per cell per seed: {', '.join(map(str, n))}; "
                  "CloudEdge cells with several evaluation seeds show mean ± std across seeds."
-                 + (" " + hosts_line(summary) if hosts_line(summary) else ""))
+                 + (" " + hosts if hosts else ""))
     return "\n".join(lines)
 
 

@@ -90,6 +90,13 @@ def eval_threads() -> int:
     return int(raw)
 
 
+def this_host(torch_threads: int) -> dict[str, Any]:
+    """An episode record's `host`: where its bits came from (kernels, and so borderline episodes,
+    differ between CPUs and thread counts)."""
+    return {"cpu_model": cpu_model(), "cpu_capability": torch.backends.cpu.get_cpu_capability(),
+            "torch_threads": torch_threads}
+
+
 def in_blocks(fn: Callable[..., torch.Tensor], *batch: torch.Tensor | None,
               rows: int | None = MODEL_BLOCK_ROWS) -> torch.Tensor:
     """`fn(*batch)` computed in blocks of exactly `rows` rows (the last padded with copies of its first
@@ -126,8 +133,6 @@ class PolicyRunner:
         self.cfg = self.model.cfg
         self.version = model_version(config)
         self.weights_sha = weights_sha(Path(spec.checkpoint))
-        # where the records' bits came from: kernels (and so borderline episodes) differ between CPUs
-        self.host: dict[str, str] = {"cpu_model": cpu_model(), "cpu_capability": torch.backends.cpu.get_cpu_capability()}
         if spec.mode == "vision" and self.cfg.head != "vision":
             raise EvalConfigError(f"method {spec.name}: mode 'vision' needs a vision-head checkpoint, "
                                   f"{spec.checkpoint} has head={self.cfg.head!r}")
@@ -449,7 +454,7 @@ def run_episodes(runner: PolicyRunner, jobs: Iterable[EpisodeJob], pool: EnvPool
                    "wall_s": round(time.monotonic() - s.started, 3), "checkpoint": spec.checkpoint,
                    "model_version": runner.version, "weights_sha": runner.weights_sha,
                    "block_rows": runner.block_rows,  # absent in records made before fixed blocks existed
-                   "host": {**runner.host, "torch_threads": torch.get_num_threads()},  # absent before the 11th session
+                   "host": this_host(torch.get_num_threads()),  # absent before the 11th session
                    "grasp": s.env.grasp.summary()}  # evaluation.grasp; absent in records made before it
             if s.trace is not None:  # frames as plain dicts of what was read: a trace outlives the env
                 frozen: dict[int, dict[str, np.ndarray]] = {}

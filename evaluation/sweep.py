@@ -154,27 +154,19 @@ def run_sweep(cfg: SweepConfig, out_dir: Path, progress: bool = True,
 
 def current_host_label() -> str:
     """This machine as a record's `host` would describe it, at the workers' thread count."""
-    import torch
+    from common.machine import host_label
+    from evaluation.rollout import eval_threads, this_host
 
-    from common.machine import cpu_model, host_label
-    from evaluation.rollout import eval_threads
-
-    return host_label({"cpu_model": cpu_model(), "cpu_capability": torch.backends.cpu.get_cpu_capability(),
-                       "torch_threads": eval_threads()})
+    return host_label(this_host(eval_threads()))
 
 
 def other_hosts(records: Iterable[dict[str, Any]], here: str) -> dict[str, int]:
     """{host label: count} of the stored records made on another host than `here` (records made
     before hosts were kept are not counted: nothing says where they ran)."""
-    from common.machine import host_label
+    from common.machine import NO_HOST
+    from evaluation.report import summarise_hosts
 
-    out: dict[str, int] = {}
-    for r in records:
-        if r.get("host"):
-            label = host_label(r["host"])
-            if label != here:
-                out[label] = out.get(label, 0) + 1
-    return out
+    return {h["host"]: h["records"] for h in summarise_hosts(records) if h["host"] not in (here, NO_HOST)}
 
 
 def _check_versions(cfg: SweepConfig, store: ResultsStore) -> None:
