@@ -71,11 +71,20 @@ def test_the_cloud_counts_and_drops_every_hostile_frame_and_never_runs_the_model
             pub.put(encode(make_frame("r0", 100 + k, 50)))
             time.sleep(max(0.0, t0 + (k + 1) * 0.005 - time.monotonic()))
         assert wait_until(lambda: server.stats().frames_received == 1 + len(bad) + 200, 10)
-        assert wait_until(lambda: len(server._inbox) == 0, 10)
+
+        def accounted() -> int:  # accepted frames that are served, superseded or refused at JPEG decode
+            s = server.stats()
+            return s.frames_served + s.frames_superseded + s.frames_rejected.get("image", 0)
+
+        # an empty inbox is not enough: the worker may have taken the last batch and still be running
+        # the model on it, so wait until every accepted frame is accounted for
+        # (the good frame, the flood and the wrong-size image, refused when its JPEG is decoded)
+        assert wait_until(lambda: accounted() == 1 + 200 + 1, 10), server.stats()
+        # and until the last batch's outputs are out (served counts a batch before it is published)
+        assert wait_until(lambda: server.stats().outputs_published == server.stats().frames_served, 10)
         stats = server.stats()
         assert stats.frames_rejected == expected  # the flood itself was valid
-        # accepted: the good frame, the flood and the wrong-size image (refused when its JPEG is decoded)
-        assert stats.frames_served + stats.frames_superseded + stats.frames_rejected["image"] == 1 + 200 + 1
+        assert len(server._inbox) == 0
         assert sum(backbone.batch_sizes) == stats.frames_served  # the model ran on valid frames only
         assert stats.outputs_published == stats.frames_served  # never an output from a rejected frame
 
