@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -197,16 +198,26 @@ def test_replay_loop_and_bad_arguments(tmp_path: Path) -> None:
     assert proc.returncode == 2 and "rate" in proc.stderr
 
 
-def _start_recorder(out: Path, port: int) -> subprocess.Popen:
-    return subprocess.Popen(
-        [sys.executable, "-m", "cloudedge", "record", "--out", str(out), "--listen", f"tcp/127.0.0.1:{port}",
-         "--keys", "cloudedge/**", "--json"],
-        cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-    )
+def _start_recorder(out: Path, port: int, status: Path) -> subprocess.Popen:
+    """The recorder, its stderr (a progress line every 50 ms) in `status`."""
+    with open(status, "wb") as err:
+        return subprocess.Popen(
+            [sys.executable, "-m", "cloudedge", "record", "--out", str(out), "--listen", f"tcp/127.0.0.1:{port}",
+             "--keys", "cloudedge/**", "--json", "--status-interval-s", "0.05"],
+            cwd=REPO, stdout=subprocess.PIPE, stderr=err, text=True,
+        )
 
 
-def _publish_until(publisher, stop_after_s: float) -> list[tuple[int, int]]:
-    """Publish telemetry at ~100 Hz; returns (seq, stamp_ns) of everything sent."""
+def _written(status: Path) -> int:
+    """Samples written to the file, as the recorder's last progress line says (0 before the first)."""
+    counts = re.findall(r"^record: (\d+) written", status.read_text(), re.MULTILINE)
+    return int(counts[-1]) if counts else 0
+
+
+def _publish_until(publisher, stop_after_s: float, status: Path | None = None,
+                   written: list[tuple[int, int]] | None = None) -> list[tuple[int, int]]:
+    """Publish telemetry at ~100 Hz; returns (seq, stamp_ns) of everything sent. With `status`,
+    appends to `written` (wall ns, samples written) each time the recorder's progress line moved."""
     sent = []
     deadline = time.monotonic() + stop_after_s
     seq = 0
@@ -215,6 +226,10 @@ def _publish_until(publisher, stop_after_s: float) -> list[tuple[int, int]]:
         publisher.put(encode(message))
         sent.append((seq, message.stamp_ns))
         seq += 1
+        if status is not None and written is not None:
+            n = _written(status)
+            if not written or n > written[-1][1]:
+                written.append((wall_ns(), n))
         time.sleep(0.01)
     return sent
 
@@ -223,34 +238,37 @@ def test_recorder_subprocess_sigterm_finishes_and_sigkill_recovers(tmp_path: Pat
     key = DEFAULT_KEYS.telemetry("r9")
     # 1) SIGTERM: a finished, indexed file and the final stats on stdout.
     port = free_tcp_port()
-    clean = tmp_path / "clean.mcap"
-    proc = _start_recorder(clean, port)
+    clean, status = tmp_path / "clean.mcap", tmp_path / "clean.stderr"
+    proc = _start_recorder(clean, port, status)
     try:
         with open_session(loopback_config(connect_ports=(port,))) as session:
             publisher = declare_stream_publisher(session, key, drop_when_congested=False)
-            assert wait_for_matching(publisher, 30)
+            assert wait_for_matching(publisher, 30), status.read_text()
             sent = _publish_until(publisher, 0.5)
-            time.sleep(0.2)  # let the last samples cross loopback before asking to stop
+            # stop only once the last samples crossed loopback: SIGTERM undeclares the subscriber, and
+            # a sample still on its way then never arrives (a fixed pause was a guess that load can beat)
+            assert _wait(lambda: _written(status) == len(sent)), (len(sent), status.read_text()[-500:])
             proc.send_signal(signal.SIGTERM)
-            out, err = proc.communicate(timeout=30)
+            out, _ = proc.communicate(timeout=30)
     finally:
         if proc.poll() is None:
             proc.kill()
             proc.wait()
-    assert proc.returncode == 0, err
+    assert proc.returncode == 0, status.read_text()
     assert json.loads(out)["written"] == len(sent)
     with open(clean, "rb") as stream:
         assert make_reader(stream).get_summary().statistics.channel_message_counts
 
-    # 2) SIGKILL mid-run, then `logs recover`: everything older than 1 s before the kill is kept.
+    # 2) SIGKILL mid-run, then `logs recover`: everything written more than 1 s before the kill is kept.
     port = free_tcp_port()
-    killed, fixed = tmp_path / "killed.mcap", tmp_path / "fixed.mcap"
-    proc = _start_recorder(killed, port)
+    killed, fixed, status = tmp_path / "killed.mcap", tmp_path / "fixed.mcap", tmp_path / "killed.stderr"
+    proc = _start_recorder(killed, port, status)
+    written: list[tuple[int, int]] = []  # (wall ns, samples written by then), from the progress lines
     try:
         with open_session(loopback_config(connect_ports=(port,))) as session:
             publisher = declare_stream_publisher(session, key, drop_when_congested=False)
-            assert wait_for_matching(publisher, 30)
-            sent = _publish_until(publisher, 2.5)
+            assert wait_for_matching(publisher, 30), status.read_text()
+            sent = _publish_until(publisher, 2.5, status, written)
             kill_ns = wall_ns()
             os.kill(proc.pid, signal.SIGKILL)
             proc.wait(timeout=10)
@@ -263,8 +281,12 @@ def test_recorder_subprocess_sigterm_finishes_and_sigkill_recovers(tmp_path: Pat
     assert result.returncode == 0, result.stderr
     assert json.loads(result.stdout)["damaged"] is True  # a killed file has no footer
     recovered = {m.sequence for m in iter_messages(fixed, topics=[key])}
-    must_have = {seq for seq, stamp in sent if stamp < kill_ns - 1_000_000_000}
-    assert must_have and must_have <= recovered
+    # The flush bound is on when a sample was written, not sent: one sent just over 1 s before the
+    # kill can reach the writer later under load. The recorder writes in arrival order (one publisher,
+    # one writer thread), so the first n samples were written when a progress line said n.
+    n = max((count for seen_ns, count in written if seen_ns < kill_ns - 1_000_000_000), default=0)
+    must_have = {seq for seq, _ in sent[:n]}
+    assert must_have and must_have <= recovered, (n, len(sent), sorted(set(range(n)) - recovered)[:10])
     assert log_info(fixed).damaged is False
 
 

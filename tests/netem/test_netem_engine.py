@@ -15,10 +15,15 @@ from netem.engine import NetemEngine
 from netem.profiles import DirectionSpec, Profile, named_profile
 from netem.scheduler import ReleaseScheduler
 from netem.shaper import DROP_CLOSED, NS_PER_MS, Decision
+from runtime_support import wait_until
 
 
 class Sink:
-    """Collects what the engine publishes, with the time it arrived."""
+    """Collects what the engine publishes, with the time it arrived.
+
+    `done` is set from inside the publish call, which the release thread makes *before* it records
+    the release in the stats (`NetemEngine._on_release`): wait on the stats' own counts before
+    reading them."""
 
     def __init__(self, expected: int) -> None:
         self.items: list[tuple[object, object, Decision, int]] = []
@@ -41,6 +46,7 @@ def test_constant_delay_released_on_time() -> None:
             engine.submit("up", b"x" * 64, f"key/{i}")
             time.sleep(0.002)
         assert sink.done.wait(5.0)
+        assert wait_until(lambda: engine.direction_stats("up").released == 100, 5)
         stats = engine.stats()["epochs"][0]["directions"]["up"]
     achieved = np.array([(t - d.arrival_ns) / NS_PER_MS for _, _, d, t in sink.items])
     assert np.all(achieved >= 30.0)
@@ -61,6 +67,7 @@ def test_reorder_releases_by_due_time() -> None:
             engine.submit("up", i, "k", size_bytes=1)
             time.sleep(0.001)
         assert sink.done.wait(5.0)
+        assert wait_until(lambda: engine.direction_stats("up").released == 200, 5)
         stats = engine.stats()["epochs"][0]["directions"]["up"]
     seqs = [d.seq for _, _, d, _ in sink.items]
     assert seqs != sorted(seqs)  # jitter larger than the spacing reorders
@@ -79,6 +86,9 @@ def test_profile_switch_starts_new_epoch(tmp_path: Path) -> None:
             for _ in range(19):
                 engine.submit("down", b"fast", "k")
             assert sink.done.wait(5.0)
+            # the last sample published is the slow one, epoch 0's: wait until it is counted there too
+            assert wait_until(lambda: engine.direction_stats("down", 0).released == 1
+                              and engine.direction_stats("down", 1).released == 19, 5)
             stats = engine.stats()
     # The rtt0 samples overtake the one still held under rtt400.
     assert [p for _, p, _, _ in sink.items][-1] == b"slow"
