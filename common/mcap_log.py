@@ -13,8 +13,9 @@ Channel layout (one channel per topic; a topic keeps the kind it was first writt
 Times are integer nanoseconds: `log_time_ns` = when this process received/logged the message,
 `publish_time_ns` = the sender's stamp, `sequence` = the sender's sequence number (uint32).
 
-Chunks are zstd-compressed; a background thread flushes the open chunk at least every
-`flush_interval_s`, so a process killed with SIGKILL loses at most that much. A killed file has
+Chunks are zstd-compressed; a background thread flushes the open chunk once per
+`flush_interval_s` (the wait restarts after each flush, so under load a gap is the interval plus
+the flush and the thread's wake-up), so a process killed with SIGKILL loses about that much. A killed file has
 no summary/footer: `iter_messages` yields every complete record and then raises
 `McapLogError`; `recover()` (CLI: `cloudedge logs recover`) rewrites it as a valid file.
 """
