@@ -15,8 +15,8 @@ Times are integer nanoseconds: `log_time_ns` = when this process received/logged
 
 Chunks are zstd-compressed; a background thread flushes the open chunk once per
 `flush_interval_s` (the wait restarts after each flush, so under load a gap is the interval plus
-the flush and the thread's wake-up), so a process killed with SIGKILL loses about that much. A killed file has
-no summary/footer: `iter_messages` yields every complete record and then raises
+the flush and the thread's wake-up), so a process killed with SIGKILL loses about that much.
+A killed file has no summary/footer: `iter_messages` yields every complete record and then raises
 `McapLogError`; `recover()` (CLI: `cloudedge logs recover`) rewrites it as a valid file.
 """
 

@@ -131,7 +131,10 @@ class NetemEngine:
 
     # -- reporting -------------------------------------------------------------------------
     def stats(self) -> dict[str, Any]:
-        """JSON-ready: the active profile and per-direction figures of each kept epoch."""
+        """JSON-ready: the active profile and per-direction figures of each kept epoch.
+
+        A release is counted once its publish has returned, so code called from inside the publish
+        (a subscriber on the same session) sees the count one behind."""
         with self._lock:
             epochs = sorted(self._stats)
             snapshot = {e: (self._profiles[e], self._stats[e]) for e in epochs}

@@ -81,7 +81,8 @@ def test_the_cloud_counts_and_drops_every_hostile_frame_and_never_runs_the_model
         # (the good frame, the flood and the wrong-size image, refused when its JPEG is decoded)
         assert wait_until(lambda: accounted() == 1 + 200 + 1, 10), server.stats()
         # and until the last batch's outputs are out (served counts a batch before it is published)
-        assert wait_until(lambda: server.stats().outputs_published == server.stats().frames_served, 10)
+        # (more outputs than served frames would mean an output from a rejected frame: this times out)
+        assert wait_until(lambda: server.stats().outputs_published == server.stats().frames_served, 10), server.stats()
         stats = server.stats()
         assert stats.frames_rejected == expected  # the flood itself was valid
         assert len(server._inbox) == 0
