@@ -9,7 +9,7 @@ import io
 import json
 import logging
 import math
-from collections import defaultdict
+from collections import Counter, defaultdict
 from collections.abc import Iterable, Sequence
 from pathlib import Path
 from typing import Any
@@ -73,8 +73,6 @@ def summarise(records: Iterable[dict[str, Any]]) -> dict[str, Any]:
 def summarise_hosts(records: Iterable[dict[str, Any]]) -> list[dict[str, Any]]:
     """[{"host": label, "records": n}], most records first: which machines the results came from
     (evaluation.rollout records `host`; kernels, and so borderline episodes, differ between CPUs)."""
-    from collections import Counter
-
     from common.machine import host_label
 
     counts = Counter(host_label(r.get("host")) for r in records)
