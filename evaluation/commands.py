@@ -1,4 +1,4 @@
-"""CLI: `cloudedge eval sweep | report | train-vlash | diagnose | runtime`.  Cheap to import:
+"""CLI: `cloudedge eval sweep | report | train-vlash | diagnose | runtime | dagger`.  Cheap to import:
 torch, mujoco and the evaluation modules load inside the handlers."""
 
 from __future__ import annotations
@@ -25,6 +25,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     register_diagnose(sub)
     from evaluation.runtime_commands import register_runtime
     register_runtime(sub)
+    from evaluation.dagger_commands import register_dagger
+    register_dagger(sub)
 
 
 def _register_sweep(sub: argparse._SubParsersAction) -> None:

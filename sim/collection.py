@@ -8,19 +8,47 @@ import logging
 import multiprocessing
 import os
 import time
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Protocol
 
 import numpy as np
 
 from common.jpeg import DEFAULT_JPEG_QUALITY, encode_jpeg
 from sim.demos import EpisodeRecord, demo_files, episode_path, write_episode
 from sim.env import EnvConfig, FrankaEnv
-from sim.expert import EXPERT_PHASES, ScriptedExpert, expert_chunk, run_expert_episode
+from sim.expert import EXPERT_PHASES, ExpertConfig, ScriptedExpert, expert_chunk, run_expert_episode
 
 logger = logging.getLogger(__name__)
+
+
+class PerturbationProcess(Protocol):
+    """One episode's perturbation: turns each expert action into the executed one."""
+
+    @property
+    def perturbed_steps(self) -> int:
+        """Steps so far whose executed action the perturbation changed."""
+        ...
+
+    def apply(self, action: np.ndarray, phase: str = "",
+              obs: Mapping[str, np.ndarray] | None = None) -> np.ndarray:
+        """The executed action for the expert's `action`, computed in expert phase `phase` from
+        observation `obs` (the env's: camera images and proprio)."""
+        ...
+
+
+class Perturbation(Protocol):
+    """A perturbation of the executed expert actions (the recorded labels stay the expert's):
+    `ActionNoise`, `DriftBursts`, or one defined above the sim package (evaluation.dagger's
+    policy bursts).  Must be picklable: worker processes receive it with every job."""
+
+    @property
+    def active(self) -> bool: ...
+
+    def describe(self) -> dict[str, Any]: ...
+
+    def process(self, seed: int, instruction: str = "") -> PerturbationProcess: ...
 
 
 @dataclass(frozen=True)
@@ -46,7 +74,7 @@ class ActionNoise:
     def describe(self) -> dict[str, Any]:
         return {"kind": "ar1", "sigma": self.sigma, "rho": self.rho, "dims": list(self.dims)}
 
-    def process(self, seed: int) -> "_NoiseProcess":
+    def process(self, seed: int, instruction: str = "") -> "_NoiseProcess":
         return _NoiseProcess(self, np.random.default_rng([seed, 0xDA27]))
 
 
@@ -54,6 +82,7 @@ class _NoiseProcess:
     def __init__(self, cfg: ActionNoise, rng: np.random.Generator) -> None:
         self._cfg, self._rng = cfg, rng
         self._state = np.zeros(len(cfg.dims))
+        self.perturbed_steps = 0
 
     def sample(self) -> np.ndarray:
         c = self._cfg
@@ -63,7 +92,9 @@ class _NoiseProcess:
         out[list(c.dims)] = self._state
         return out
 
-    def apply(self, action: np.ndarray, phase: str = "") -> np.ndarray:
+    def apply(self, action: np.ndarray, phase: str = "",
+              obs: Mapping[str, np.ndarray] | None = None) -> np.ndarray:
+        self.perturbed_steps += 1
         return np.clip(action + self.sample(), -1.0, 1.0)
 
 
@@ -104,39 +135,71 @@ class DriftBursts:
         return {"kind": "bursts", "rate": self.rate, "steps": [self.steps_min, self.steps_max], "speed": self.speed,
                 "phases": list(self.phases)}
 
-    def process(self, seed: int) -> "_BurstProcess":
+    def process(self, seed: int, instruction: str = "") -> "_BurstProcess":
         return _BurstProcess(self, np.random.default_rng([seed, 0xB0257]))
 
 
-class _BurstProcess:
-    def __init__(self, cfg: DriftBursts, rng: np.random.Generator) -> None:
-        self._cfg, self._rng = cfg, rng
+class BurstSchedule:
+    """When bursts run, for one episode: at each step in one of `phases` (empty: any) with
+    probability `rate`, while none is running, a burst of steps_min..steps_max steps starts; a
+    running burst ends early when the phase leaves `phases`.  Shared by DriftBursts and the
+    policy bursts above this package (evaluation.dagger)."""
+
+    def __init__(self, rng: np.random.Generator, rate: float, steps_min: int, steps_max: int,
+                 phases: tuple[str, ...]) -> None:
+        self._rng, self._rate, self._steps, self._phases = rng, rate, (steps_min, steps_max), phases
         self._left = 0
-        self._velocity = np.zeros(2)
+        self.started = False  # whether the last step() started a burst
+        self.bursts = 0  # bursts started so far
+        self.perturbed_steps = 0  # steps inside a burst so far
 
     @property
     def in_burst(self) -> bool:
         return self._left > 0
 
-    def apply(self, action: np.ndarray, phase: str = "") -> np.ndarray:
-        """The executed action for the expert's `action`, computed in expert phase `phase`."""
-        c = self._cfg
-        if c.phases and phase not in c.phases:
+    def step(self, phase: str) -> bool:
+        """Advance one control step in expert phase `phase`; True when it lies inside a burst."""
+        self.started = False
+        if self._phases and phase not in self._phases:
             self._left = 0
-            return action
-        if self._left == 0 and self._rng.random() < c.rate:
-            self._left = int(self._rng.integers(c.steps_min, c.steps_max + 1))
-            angle = self._rng.uniform(-np.pi, np.pi)
-            self._velocity = c.speed * np.array([np.cos(angle), np.sin(angle)])
+            return False
+        if self._left == 0 and self._rng.random() < self._rate:
+            self._left = int(self._rng.integers(self._steps[0], self._steps[1] + 1))
+            self.started = True
+            self.bursts += 1
         if self._left == 0:
-            return action
+            return False
         self._left -= 1
+        self.perturbed_steps += 1
+        return True
+
+
+class _BurstProcess:
+    def __init__(self, cfg: DriftBursts, rng: np.random.Generator) -> None:
+        self._rng = rng
+        self._schedule = BurstSchedule(rng, cfg.rate, cfg.steps_min, cfg.steps_max, cfg.phases)
+        self._speed = cfg.speed
+        self._velocity = np.zeros(2)
+
+    @property
+    def in_burst(self) -> bool:
+        return self._schedule.in_burst
+
+    @property
+    def perturbed_steps(self) -> int:
+        return self._schedule.perturbed_steps
+
+    def apply(self, action: np.ndarray, phase: str = "",
+              obs: Mapping[str, np.ndarray] | None = None) -> np.ndarray:
+        """The executed action for the expert's `action`, computed in expert phase `phase`."""
+        if not self._schedule.step(phase):
+            return action
+        if self._schedule.started:
+            angle = self._rng.uniform(-np.pi, np.pi)
+            self._velocity = self._speed * np.array([np.cos(angle), np.sin(angle)])
         out = np.array(action, dtype=np.float64)
         out[:2] = self._velocity
         return out
-
-
-Perturbation = ActionNoise | DriftBursts
 
 
 class EpisodeRunner:
@@ -157,20 +220,21 @@ class EpisodeRunner:
         self._envs.clear()
 
     def record_episode(self, task_id: str, seed: int, jpeg_quality: int,
-                       noise: Perturbation | None = None, chunk_horizon: int = 0) -> EpisodeRecord:
+                       noise: Perturbation | None = None, chunk_horizon: int = 0,
+                       expert_config: ExpertConfig | None = None) -> EpisodeRecord:
         """Run the expert with rendering, keeping JPEG frames, proprio and actions per step.
         With `noise`, the executed action is the expert's perturbed (DART) while the recorded
         label stays the expert's clean action, so the demos show how to recover from errors.
         `chunk_horizon` H > 0 also records, per step, the (H, 7) actions the clean expert would
         take from that state on (`expert_chunk`): a chunk label consistent with the state, where
         the recorded continuation of a perturbed episode holds the expert's reactions to noise
-        that has not happened yet."""
+        that has not happened yet.  `expert_config` tunes the expert (and its look-ahead)."""
         if chunk_horizon < 0:
             raise ValueError(f"chunk_horizon must be >= 0, got {chunk_horizon}")
         env = self.env(task_id)
         obs, info = env.reset(seed)
-        expert = ScriptedExpert(env)
-        perturb = noise.process(seed) if noise is not None and noise.active else None
+        expert = ScriptedExpert(env, expert_config)
+        perturb = noise.process(seed, env.instruction) if noise is not None and noise.active else None
         agentview, wrist, proprio, actions, chunks = [], [], [], [], []
         while True:
             if chunk_horizon:
@@ -181,7 +245,7 @@ class EpisodeRunner:
             wrist.append(encode_jpeg(obs["wrist"], jpeg_quality))
             proprio.append(obs["proprio"])
             actions.append(action.astype(np.float32))
-            executed = action if perturb is None else perturb.apply(action, phase)
+            executed = action if perturb is None else perturb.apply(action, phase, obs)
             obs, _, terminated, truncated, info = env.step(executed)
             if terminated or truncated:
                 break
@@ -192,6 +256,7 @@ class EpisodeRunner:
             image_size_px=env.config.image_size_px, action_noise=_noise_std(noise),
             perturbation="" if noise is None or not noise.active else json.dumps(noise.describe(), sort_keys=True),
             action_chunks=np.stack(chunks) if chunk_horizon else None,
+            perturbed_steps=0 if perturb is None else perturb.perturbed_steps,
         )
 
 
@@ -209,16 +274,16 @@ def _init_worker(render: bool, log_level: int) -> None:
     _runner = EpisodeRunner(render)
 
 
-def _demo_job(job: tuple[str, int, str, int, Perturbation | None, int]) -> dict[str, Any]:
-    task_id, seed, out_dir, jpeg_quality, noise, chunk_horizon = job
+def _demo_job(job: tuple[str, int, str, int, Perturbation | None, int, ExpertConfig | None]) -> dict[str, Any]:
+    task_id, seed, out_dir, jpeg_quality, noise, chunk_horizon, expert_config = job
     assert _runner is not None
     start = time.monotonic()
-    record = _runner.record_episode(task_id, seed, jpeg_quality, noise, chunk_horizon)
+    record = _runner.record_episode(task_id, seed, jpeg_quality, noise, chunk_horizon, expert_config)
     path = ""
     if record.success:
         path = str(write_episode(episode_path(out_dir, task_id, seed), record))
     return {"task_id": task_id, "seed": seed, "success": record.success, "steps": len(record.actions),
-            "path": path, "wall_s": time.monotonic() - start}
+            "perturbed_steps": record.perturbed_steps, "path": path, "wall_s": time.monotonic() - start}
 
 
 def _expert_job(job: tuple[str, int]) -> dict[str, Any]:
@@ -266,6 +331,7 @@ class TaskDemoSummary:
     attempted: int = 0  # episodes run now
     failed_seeds: list[int] = field(default_factory=list)  # expert failures (not written)
     steps: int = 0  # steps written by this run
+    perturbed_steps: int = 0  # of which the perturbation changed the executed action
 
 
 def existing_seeds(out_dir: str | os.PathLike[str], task_id: str) -> set[int]:
@@ -278,10 +344,12 @@ def existing_seeds(out_dir: str | os.PathLike[str], task_id: str) -> set[int]:
 def collect_demos(task_ids: Sequence[str], episodes_per_task: int, out_dir: str | os.PathLike[str], *,
                   workers: int = 2, seed_start: int = 0, jpeg_quality: int = DEFAULT_JPEG_QUALITY,
                   max_attempts_per_task: int | None = None, progress: bool = True,
-                  noise: Perturbation | None = None, chunk_horizon: int = 0) -> dict[str, Any]:
+                  noise: Perturbation | None = None, chunk_horizon: int = 0,
+                  expert_config: ExpertConfig | None = None) -> dict[str, Any]:
     """Write `episodes_per_task` successful expert episodes per task under out_dir.
     `noise`: perturb the executed actions (DART); the recorded actions stay the expert's.
     `chunk_horizon` H > 0: also record each step's clean-expert chunk (EpisodeRunner.record_episode).
+    `expert_config`: the expert's tuning (default ExpertConfig()).
 
     Episodes already on disk count (so a larger run extends a smaller one).  Seeds run from
     `seed_start` upward, skipping seeds on disk; a failed expert episode is not written and
@@ -319,8 +387,8 @@ def collect_demos(task_ids: Sequence[str], episodes_per_task: int, out_dir: str 
             per_task_jobs = []
             for task_id, s in summaries.items():
                 count = min(episodes_per_task - s.kept, limit - s.attempted)
-                per_task_jobs.append([(task_id, draw(task_id), str(out_dir), jpeg_quality, noise, chunk_horizon)
-                                      for _ in range(max(0, count))])
+                per_task_jobs.append([(task_id, draw(task_id), str(out_dir), jpeg_quality, noise, chunk_horizon,
+                                       expert_config) for _ in range(max(0, count))])
             # Interleave tasks round-robin so both workers share every task's load.
             jobs = [j for group in itertools.zip_longest(*per_task_jobs) for j in group if j is not None]
             if not jobs:
@@ -331,6 +399,7 @@ def collect_demos(task_ids: Sequence[str], episodes_per_task: int, out_dir: str 
                 if result["success"]:
                     s.kept += 1
                     s.steps += result["steps"]
+                    s.perturbed_steps += result["perturbed_steps"]
                     bar.update(1)
                 else:
                     s.failed_seeds.append(result["seed"])
@@ -348,6 +417,7 @@ def collect_demos(task_ids: Sequence[str], episodes_per_task: int, out_dir: str 
         "episodes_written": sum(s.kept - s.already_present for s in summaries.values()),
         "episodes_per_min": (attempted / wall_s * 60.0) if wall_s > 0 and attempted else 0.0,
         "steps_written": sum(s.steps for s in summaries.values()),
+        "perturbed_steps_written": sum(s.perturbed_steps for s in summaries.values()),
         "tasks": [vars(s) for s in summaries.values()],
     }
 

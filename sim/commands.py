@@ -10,6 +10,7 @@ import json
 import logging
 import os
 import sys
+from typing import Any
 
 from common.cli_types import bounded, positive
 
@@ -20,7 +21,7 @@ PHASE_CHOICES = ("approach", "descend", "close", "reopen", "lift", "carry", "low
                  "backoff")  # == sim.expert.EXPERT_PHASES (checked in tests)
 
 
-def _selected_tasks(args: argparse.Namespace) -> list[str]:
+def selected_tasks(args: argparse.Namespace) -> list[str]:
     """Task ids from --suite (repeatable, or 'all') and --task (repeatable)."""
     from sim.tasks import SUITES, get_task, suite_tasks
 
@@ -35,7 +36,7 @@ def _selected_tasks(args: argparse.Namespace) -> list[str]:
     return list(dict.fromkeys(ids))
 
 
-def _int_range(text: str) -> tuple[int, int]:
+def int_range(text: str) -> tuple[int, int]:
     """'LO-HI' (or one number) as a pair of positive ints with LO <= HI."""
     lo, _, hi = text.partition("-")
     try:
@@ -47,7 +48,7 @@ def _int_range(text: str) -> tuple[int, int]:
     return pair
 
 
-def _add_selection(p: argparse.ArgumentParser) -> None:
+def add_task_selection(p: argparse.ArgumentParser) -> None:
     p.add_argument("--suite", action="append", choices=SUITE_CHOICES + ("all",),
                    help="task suite (repeatable; 'all' = every suite)")
     p.add_argument("--task", action="append", metavar="SUITE/NAME",
@@ -80,26 +81,33 @@ def _run_demos(args: argparse.Namespace) -> int:
         print(f"error: {exc}", file=sys.stderr)
         return 2
     try:
-        task_ids = _selected_tasks(args)
+        task_ids = selected_tasks(args)
         report = collect_demos(task_ids, args.episodes, args.out, workers=args.workers,
                                seed_start=args.seed_start, jpeg_quality=args.jpeg_quality,
                                progress=not args.no_progress, noise=noise, chunk_horizon=args.chunk_labels)
     except SimError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
-    if args.json:
+    return print_demo_report(report, args.episodes, args.workers, args.json)
+
+
+def print_demo_report(report: dict[str, Any], episodes: int, workers: int, as_json: bool) -> int:
+    """Print a collect_demos report (a table, or JSON); exit code 1 when a task is short."""
+    if as_json:
         print(json.dumps(report, indent=2))
     else:
         print(f"{'task':58s} {'kept':>5s} {'new':>5s} {'failed':>6s}")
         for row in report["tasks"]:
             print(f"{row['task_id']:58s} {row['kept']:5d} {row['kept'] - row['already_present']:5d} "
                   f"{len(row['failed_seeds']):6d}")
+        perturbed = report.get("perturbed_steps_written", 0)
+        share = f", {perturbed} of {report['steps_written']} steps written perturbed" if perturbed else ""
         print(f"{report['episodes_run']} episodes run in {report['wall_s']:.1f} s "
-              f"({report['episodes_per_min']:.1f} episodes/min, {args.workers} workers); "
+              f"({report['episodes_per_min']:.1f} episodes/min, {workers} workers{share}); "
               f"demos in {report['out_dir']}")
-    short = [r["task_id"] for r in report["tasks"] if r["kept"] < args.episodes]
+    short = [r["task_id"] for r in report["tasks"] if r["kept"] < episodes]
     if short:
-        print(f"warning: fewer than {args.episodes} successful episodes for: {', '.join(short)}", file=sys.stderr)
+        print(f"warning: fewer than {episodes} successful episodes for: {', '.join(short)}", file=sys.stderr)
         return 1
     return 0
 
@@ -109,7 +117,7 @@ def _run_expert(args: argparse.Namespace) -> int:
     from sim.errors import SimError
 
     try:
-        task_ids = _selected_tasks(args)
+        task_ids = selected_tasks(args)
         report = evaluate_expert(task_ids, args.episodes, seed_start=args.seed_start,
                                  workers=args.workers, progress=not args.no_progress)
     except SimError as exc:
@@ -139,7 +147,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                      "OUT/<task name>/seed_<seed>.mcap (JPEG images, proprio, actions, instruction, "
                      "task id, seed). Failed expert episodes are not kept; the next seed replaces "
                      "them. Episodes already in OUT count toward --episodes."))
-    _add_selection(p)
+    add_task_selection(p)
     p.add_argument("--episodes", type=positive(int), required=True, help="successful episodes per task")
     p.add_argument("--out", required=True, help="output directory")
     p.add_argument("--jpeg-quality", type=int, default=90, choices=range(1, 101), metavar="1..100",
@@ -154,7 +162,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                    help="DART with excursions: per-step probability (0..1) of a burst in which the "
                         "executed dx, dy are a constant random direction instead of the expert's "
                         "(default 0 = none); pair it with --chunk-labels")
-    p.add_argument("--burst-steps", type=_int_range, default=(3, 8), metavar="LO-HI",
+    p.add_argument("--burst-steps", type=int_range, default=(3, 8), metavar="LO-HI",
                    help="length of a burst in control steps, drawn uniformly (default 3-8)")
     p.add_argument("--burst-speed", type=bounded(float, 0, 1, lo_open=True), default=0.4, metavar="SPEED",
                    help="normalised speed of a burst, 0..1 (1 = 15 mm per step; default 0.4)")
@@ -174,7 +182,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         description=("Run the scripted expert for --episodes seeded episodes per task with "
                      "rendering off and report the success rate per task. Exit code 1 when a "
                      "task falls below --min-success."))
-    _add_selection(p)
+    add_task_selection(p)
     p.add_argument("--episodes", type=positive(int), default=50, help="episodes per task (default 50)")
     p.add_argument("--min-success", type=float, default=0.95,
                    help="success rate every task must reach for exit code 0 (default 0.95)")

@@ -18,8 +18,9 @@ sequence = t):
 and one metadata record `episode` with string values: format_version, task_id, suite,
 instruction, seed, steps, success, control_hz, jpeg_quality, image_size_px, action_noise
 (std of the AR(1) DART noise on the executed actions, "0.0" for clean demos; absent in older
-files), perturbation (JSON of the perturbation, "" for none; absent in older files) and
-chunk_horizon (H, "0" without `action_chunk`; absent in older files).
+files), perturbation (JSON of the perturbation, "" for none; absent in older files),
+chunk_horizon (H, "0" without `action_chunk`; absent in older files) and perturbed_steps (steps
+whose executed action the perturbation changed; absent in older files).
 Only successful expert episodes are written.
 """
 
@@ -66,6 +67,7 @@ class EpisodeRecord:
     action_noise: float = 0.0  # std of the AR(1) DART noise on the executed actions (labels are clean)
     perturbation: str = ""  # JSON description of the executed-action perturbation, "" for none
     action_chunks: np.ndarray | None = None  # (T, H, 7) float32 clean-expert chunk per step, or None
+    perturbed_steps: int = 0  # steps whose executed action the perturbation changed
 
     def __post_init__(self) -> None:
         steps = len(self.actions)
@@ -110,6 +112,7 @@ def write_episode(path: str | os.PathLike[str], episode: EpisodeRecord) -> Path:
             "action_noise": repr(float(episode.action_noise)),
             "perturbation": episode.perturbation,
             "chunk_horizon": str(episode.chunk_horizon),
+            "perturbed_steps": str(episode.perturbed_steps),
         }
     }
     with McapLogWriter(tmp, metadata=metadata, flush_interval_s=5.0) as writer:

@@ -42,12 +42,18 @@ class ExpertConfig:
     close_steps: int = 7  # control steps the gripper gets to close
     open_steps: int = 5  # control steps the gripper gets to open
     push_speed: float = 0.5  # normalised action magnitude while pushing
+    # On the way to a grasp with the EE already below the hover height and within this xy distance
+    # of the grasp point (a state a policy reaches, not the expert), descend from there instead of
+    # rising to the hover point first.  0 = always rise (the default; every clean and DART set).
+    descend_from_below_m: float = 0.0
 
     def __post_init__(self) -> None:
         if not 0 < self.position_gain <= 1:
             raise ValueError("ExpertConfig.position_gain must be in (0, 1]")
         if self.close_steps < 1 or self.open_steps < 1:
             raise ValueError("ExpertConfig.close_steps and open_steps must be >= 1")
+        if not 0.0 <= self.descend_from_below_m <= 0.1:
+            raise ValueError(f"ExpertConfig.descend_from_below_m={self.descend_from_below_m} must lie in [0, 0.1]")
 
 
 def _grasp_offset_m(kind: str) -> float:
@@ -190,6 +196,9 @@ class ScriptedExpert:
         if phase == "approach":
             self._grasp_yaw = self._object_yaw(obj)
             hover = grasp + np.array([0.0, 0.0, cfg.hover_above_m])
+            if ee[2] < hover[2] - 0.03 and np.linalg.norm(grasp[:2] - ee[:2]) < cfg.descend_from_below_m:
+                self._goto("descend")
+                return self._move(grasp, self._grasp_yaw, OPEN, speed=0.7)
             if ee[2] < hover[2] - 0.03 and np.linalg.norm(ee[:2] - hover[:2]) > 0.02:
                 hover = np.array([ee[0], ee[1], hover[2]])  # rise first, then travel
             if (np.linalg.norm(grasp[:2] - ee[:2]) < cfg.reach_tol_m
