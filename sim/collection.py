@@ -9,7 +9,7 @@ import multiprocessing
 import os
 import time
 from collections.abc import Callable, Iterator, Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any, Protocol
 
@@ -257,7 +257,16 @@ class EpisodeRunner:
             perturbation="" if noise is None or not noise.active else json.dumps(noise.describe(), sort_keys=True),
             action_chunks=np.stack(chunks) if chunk_horizon else None,
             perturbed_steps=0 if perturb is None else perturb.perturbed_steps,
+            expert_config=_non_defaults(expert.config),
         )
+
+
+def _non_defaults(config: ExpertConfig) -> str:
+    """JSON of the fields of `config` that differ from ExpertConfig(), "" when none do."""
+    default = ExpertConfig()
+    changed = {f.name: getattr(config, f.name) for f in fields(config)
+               if getattr(config, f.name) != getattr(default, f.name)}
+    return json.dumps(changed, sort_keys=True) if changed else ""
 
 
 def _noise_std(noise: Perturbation | None) -> float:

@@ -19,8 +19,9 @@ and one metadata record `episode` with string values: format_version, task_id, s
 instruction, seed, steps, success, control_hz, jpeg_quality, image_size_px, action_noise
 (std of the AR(1) DART noise on the executed actions, "0.0" for clean demos; absent in older
 files), perturbation (JSON of the perturbation, "" for none; absent in older files),
-chunk_horizon (H, "0" without `action_chunk`; absent in older files) and perturbed_steps (steps
-whose executed action the perturbation changed; absent in older files).
+chunk_horizon (H, "0" without `action_chunk`; absent in older files), perturbed_steps (steps
+whose executed action the perturbation changed) and expert_config (JSON of the expert's settings
+that differ from the defaults, "" for none); the last two are absent in older files.
 Only successful expert episodes are written.
 """
 
@@ -68,6 +69,7 @@ class EpisodeRecord:
     perturbation: str = ""  # JSON description of the executed-action perturbation, "" for none
     action_chunks: np.ndarray | None = None  # (T, H, 7) float32 clean-expert chunk per step, or None
     perturbed_steps: int = 0  # steps whose executed action the perturbation changed
+    expert_config: str = ""  # JSON of the ExpertConfig fields that differ from the defaults, "" for none
 
     def __post_init__(self) -> None:
         steps = len(self.actions)
@@ -113,6 +115,7 @@ def write_episode(path: str | os.PathLike[str], episode: EpisodeRecord) -> Path:
             "perturbation": episode.perturbation,
             "chunk_horizon": str(episode.chunk_horizon),
             "perturbed_steps": str(episode.perturbed_steps),
+            "expert_config": episode.expert_config,
         }
     }
     with McapLogWriter(tmp, metadata=metadata, flush_interval_s=5.0) as writer:

@@ -117,7 +117,8 @@ def test_an_episode_driven_by_a_checkpoint_records_expert_labels_and_its_provena
         clean = runner.record_episode(task, seed, 90)
     finally:
         runner.close()
-    assert record.perturbed_steps > 0
+    assert record.perturbed_steps > 0 and clean.expert_config == ""
+    assert json.loads(record.expert_config) == {"descend_from_below_m": 0.025}
     described = json.loads(record.perturbation)
     assert described["kind"] == "policy_bursts" and described["weights_sha"] == bursts.weights_sha
     assert len(described["weights_sha"]) == 12
@@ -142,6 +143,7 @@ def test_cli_collects_and_reports_perturbed_steps(tiny_checkpoints: dict[str, Pa
     for f in demo_files(tmp_path / "d"):
         meta = read_episode_metadata(f)
         assert int(meta["perturbed_steps"]) > 0
+        assert json.loads(meta["expert_config"]) == {"descend_from_below_m": 0.025}
     if out.returncode == 0:
         assert report["perturbed_steps_written"] > 0
     bad = list(cmd)
