@@ -21,7 +21,8 @@ def register_dagger(sub: argparse._SubParsersAction) -> None:
                      "re-planned every step), so the demos visit the states that policy reaches; the gripper "
                      "and every recorded label stay the scripted expert's (DAgger, Ross et al. 2011; "
                      "evaluation/dagger.py). Writes OUT/<task name>/seed_<seed>.mcap; only episodes the "
-                     "expert completes are kept, and episodes already in OUT count toward --episodes."))
+                     "expert completes are kept, episodes already in OUT count toward --episodes, and seeds that failed "
+                     "with the same settings (OUT/.failed_seeds.jsonl) are not run again."))
     add_task_selection(p)
     p.add_argument("--ckpt", required=True, metavar="DIR", help="the checkpoint that drives in the bursts")
     p.add_argument("--episodes", type=positive(int), required=True, help="successful episodes per task")

@@ -343,6 +343,48 @@ class TaskDemoSummary:
     perturbed_steps: int = 0  # of which the perturbation changed the executed action
 
 
+FAILED_SEEDS_FILE = ".failed_seeds.jsonl"  # in a demo dir: one JSON line per expert failure
+
+
+def _recipe(noise: Perturbation | None, chunk_horizon: int, expert_config: ExpertConfig | None) -> str:
+    """What decides whether a seed's episode succeeds: the perturbation, the look-ahead and the expert."""
+    return json.dumps({"perturbation": noise.describe() if noise is not None and noise.active else None,
+                       "chunk_horizon": chunk_horizon,
+                       "expert": _non_defaults(expert_config or ExpertConfig())}, sort_keys=True)
+
+
+def failed_seeds_on_record(out_dir: str | os.PathLike[str], recipe: str) -> dict[str, set[int]]:
+    """Per task, the seeds whose episode failed in an earlier run into `out_dir` with the same
+    recipe (a resumed run skips them: the expert is deterministic, so they would fail again).
+    A line that does not parse (a run killed mid-write) is skipped with a warning."""
+    path = Path(out_dir) / FAILED_SEEDS_FILE
+    out: dict[str, set[int]] = {}
+    if not path.is_file():
+        return out
+    for n, line in enumerate(path.read_text().splitlines(), 1):
+        try:
+            row = json.loads(line)
+            task_id, seed, row_recipe = str(row["task_id"]), int(row["seed"]), str(row["recipe"])
+        except (ValueError, KeyError, TypeError):
+            logger.warning("%s line %d is not a failed-seed record; ignored", path, n)
+            continue
+        if row_recipe == recipe:
+            out.setdefault(task_id, set()).add(seed)
+    return out
+
+
+def _record_failed_seed(out_dir: str | os.PathLike[str], task_id: str, seed: int, recipe: str) -> None:
+    path = Path(out_dir) / FAILED_SEEDS_FILE
+    torn = False  # a line a killed run left unfinished: start on a fresh line
+    if path.is_file() and path.stat().st_size:
+        with open(path, "rb") as fh:
+            fh.seek(-1, os.SEEK_END)
+            torn = fh.read(1) != b"\n"
+    with open(path, "a") as fh:
+        fh.write(("\n" if torn else "") + json.dumps({"task_id": task_id, "seed": seed, "recipe": recipe},
+                                                      sort_keys=True) + "\n")
+
+
 def existing_seeds(out_dir: str | os.PathLike[str], task_id: str) -> set[int]:
     folder = episode_path(out_dir, task_id, 0).parent
     if not folder.is_dir():
@@ -363,6 +405,8 @@ def collect_demos(task_ids: Sequence[str], episodes_per_task: int, out_dir: str 
     Episodes already on disk count (so a larger run extends a smaller one).  Seeds run from
     `seed_start` upward, skipping seeds on disk; a failed expert episode is not written and
     the next unused seed replaces it, up to `max_attempts_per_task` runs (default 2N + 5).
+    Failed seeds are noted in OUT/.failed_seeds.jsonl, and a later run with the same
+    perturbation, look-ahead and expert skips them too.
     """
     if episodes_per_task < 1:
         raise ValueError(f"episodes_per_task must be >= 1, got {episodes_per_task}")
@@ -373,12 +417,14 @@ def collect_demos(task_ids: Sequence[str], episodes_per_task: int, out_dir: str 
     Path(out_dir).mkdir(parents=True, exist_ok=True)
     limit = max_attempts_per_task if max_attempts_per_task is not None else 2 * episodes_per_task + 5
     summaries = {t: TaskDemoSummary(t) for t in task_ids}
+    recipe = _recipe(noise, chunk_horizon, expert_config)
+    failed_before = failed_seeds_on_record(out_dir, recipe)
     used: dict[str, set[int]] = {}
     next_seed: dict[str, int] = {}
     for task_id in task_ids:
         present = existing_seeds(out_dir, task_id)
         summaries[task_id].already_present = summaries[task_id].kept = len(present)
-        used[task_id] = set(present)
+        used[task_id] = set(present) | failed_before.get(task_id, set())
         next_seed[task_id] = seed_start
 
     def draw(task_id: str) -> int:
@@ -412,6 +458,7 @@ def collect_demos(task_ids: Sequence[str], episodes_per_task: int, out_dir: str 
                     bar.update(1)
                 else:
                     s.failed_seeds.append(result["seed"])
+                    _record_failed_seed(out_dir, result["task_id"], result["seed"], recipe)
                     logger.info("expert failed %s seed %d; not kept", result["task_id"], result["seed"])
     wall_s = time.monotonic() - start
     attempted = sum(s.attempted for s in summaries.values())

@@ -146,7 +146,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                      "128x128 cameras) and write each successful episode to "
                      "OUT/<task name>/seed_<seed>.mcap (JPEG images, proprio, actions, instruction, "
                      "task id, seed). Failed expert episodes are not kept; the next seed replaces "
-                     "them. Episodes already in OUT count toward --episodes."))
+                     "them. Episodes already in OUT count toward --episodes; failed seeds are noted in "
+                     "OUT/.failed_seeds.jsonl and a later run with the same settings skips them."))
     add_task_selection(p)
     p.add_argument("--episodes", type=positive(int), required=True, help="successful episodes per task")
     p.add_argument("--out", required=True, help="output directory")

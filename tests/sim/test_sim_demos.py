@@ -260,3 +260,27 @@ def test_cli_demos_perturbation_flags_fail_fast(tmp_path: Path) -> None:
     alone = subprocess.run(base + ["--burst-phases", "approach"], capture_output=True, text=True, timeout=60)
     assert alone.returncode == 2 and "--burst-phases needs --drift-bursts" in alone.stderr
     assert not list(tmp_path.rglob("*.mcap"))
+
+
+def test_a_resumed_run_skips_seeds_that_failed_with_the_same_recipe(tmp_path: Path, caplog) -> None:
+    """Failed seeds go to OUT/.failed_seeds.jsonl; a later run with the same perturbation, look-ahead
+    and expert skips them (the expert is deterministic), another recipe does not, and a torn line
+    is ignored with a warning."""
+    import logging
+
+    from sim.collection import (FAILED_SEEDS_FILE, DriftBursts, _recipe, _record_failed_seed,
+                                failed_seeds_on_record)
+
+    task = "goal/push_red_cube_to_green_zone"
+    clean, bursts = _recipe(None, 0, None), _recipe(DriftBursts(rate=0.1), 8, None)
+    assert clean != bursts
+    ledger = tmp_path / FAILED_SEEDS_FILE
+    ledger.write_text(json.dumps({"task_id": task, "seed": 3, "recipe": clean}) + "\n"
+                      + json.dumps({"task_id": task, "seed": 4, "recipe": bursts}) + "\n" + '{"task_id": "go')
+    with caplog.at_level(logging.WARNING, logger="sim.collection"):
+        assert failed_seeds_on_record(tmp_path, clean) == {task: {3}}
+    assert "line 3 is not a failed-seed record" in caplog.text
+    collect_demos([task], 1, tmp_path, workers=1, seed_start=3, progress=False)
+    assert [p.name for p in (tmp_path / "push_red_cube_to_green_zone").glob("*.mcap")] == ["seed_000004.mcap"]
+    _record_failed_seed(tmp_path, task, 9, clean)  # after the torn line, on a line of its own
+    assert failed_seeds_on_record(tmp_path, clean) == {task: {3, 9}}
