@@ -14,8 +14,8 @@ machine stays consistent with the fingers.  Every recorded label is the expert's
 left.  A burst ends early when the expert leaves the phases.
 
 The policy runs in the collection's worker processes, loaded once per process and checkpoint,
-at $CLOUDEDGE_EVAL_THREADS torch threads (default 1).  This module sits above `sim` and `policy`
-(DESIGN.md §2): the sim package knows only the `Perturbation` protocol.
+at $CLOUDEDGE_EVAL_THREADS torch threads (default 1; `load_actor`).  This module sits above `sim`
+and `policy` (DESIGN.md §2): the sim package knows only the `Perturbation` protocol.
 """
 
 from __future__ import annotations
@@ -136,14 +136,19 @@ def _actor(checkpoint: str) -> Actor:
 
 def load_actor(checkpoint: str | Path) -> Actor:
     """The synchronous CloudEdge loop of one checkpoint as a function: h from the current frame
-    (cloud half), then the edge half's chunk on the same images and proprio; returns entry 0."""
+    (cloud half), then the edge half's chunk on the same images and proprio; returns entry 0.
+    In a collection worker process torch runs at $CLOUDEDGE_EVAL_THREADS threads (default 1, one
+    core per worker); in the caller's own process (workers=1) its torch setting is left alone."""
+    import multiprocessing
+
     import torch
 
     from evaluation.rollout import eval_threads
     from policy.checkpoint import load_checkpoint
     from policy.inference import EdgePolicy, TokenCloudBackbone, model_version
 
-    torch.set_num_threads(eval_threads())
+    if multiprocessing.parent_process() is not None:
+        torch.set_num_threads(eval_threads())
     model, config = load_checkpoint(Path(checkpoint))
     backbone = TokenCloudBackbone(model, model_version(config))
     edge = EdgePolicy(model)
