@@ -361,7 +361,7 @@ def failed_seeds_on_record(out_dir: str | os.PathLike[str], recipe: str) -> dict
     out: dict[str, set[int]] = {}
     if not path.is_file():
         return out
-    for n, line in enumerate(path.read_text().splitlines(), 1):
+    for n, line in enumerate(path.read_text(errors="replace").splitlines(), 1):
         try:
             row = json.loads(line)
             task_id, seed, row_recipe = str(row["task_id"]), int(row["seed"]), str(row["recipe"])
