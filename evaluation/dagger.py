@@ -29,6 +29,7 @@ from typing import Any
 import numpy as np
 
 from evaluation.errors import EvalConfigError
+from sim.collection import BurstSchedule, ScheduledBurstProcess, check_burst_settings
 
 logger = logging.getLogger(__name__)
 
@@ -52,15 +53,10 @@ class PolicyBursts:
     weights_sha: str = ""
 
     def __post_init__(self) -> None:
-        from sim.expert import EXPERT_PHASES
-
-        if not 0.0 <= self.rate <= 1.0:
-            raise EvalConfigError(f"policy bursts rate={self.rate} must lie in [0, 1]")
-        if not 1 <= self.steps_min <= self.steps_max:
-            raise EvalConfigError(f"policy bursts steps {self.steps_min}..{self.steps_max}: need 1 <= min <= max")
-        unknown = sorted(set(self.phases) - set(EXPERT_PHASES))
-        if unknown:
-            raise EvalConfigError(f"policy bursts phases {unknown} unknown; valid: {', '.join(EXPERT_PHASES)}")
+        try:
+            check_burst_settings("policy bursts", self.rate, self.steps_min, self.steps_max, self.phases)
+        except ValueError as exc:
+            raise EvalConfigError(str(exc)) from None
 
     @classmethod
     def for_checkpoint(cls, checkpoint: str | Path, rate: float, **kwargs: Any) -> "PolicyBursts":
@@ -92,30 +88,16 @@ class PolicyBursts:
                                   instruction)
 
 
-class PolicyBurstProcess:
+class PolicyBurstProcess(ScheduledBurstProcess):
     """One episode's bursts; `actor` is called only inside a burst."""
 
     def __init__(self, cfg: PolicyBursts, rng: np.random.Generator, actor: Actor, instruction: str) -> None:
-        from sim.collection import BurstSchedule
-
-        self._schedule = BurstSchedule(rng, cfg.rate, cfg.steps_min, cfg.steps_max, cfg.phases)
+        super().__init__(BurstSchedule(rng, cfg.rate, cfg.steps_min, cfg.steps_max, cfg.phases))
         self._actor, self._instruction = actor, instruction
-
-    @property
-    def in_burst(self) -> bool:
-        return self._schedule.in_burst
-
-    @property
-    def bursts(self) -> int:
-        return self._schedule.bursts
-
-    @property
-    def perturbed_steps(self) -> int:
-        return self._schedule.perturbed_steps
 
     def apply(self, action: np.ndarray, phase: str = "",
               obs: Mapping[str, np.ndarray] | None = None) -> np.ndarray:
-        if not self._schedule.step(phase):
+        if not self.schedule.step(phase):
             return action
         if obs is None:
             raise EvalConfigError("policy bursts need the observation: call apply(action, phase, obs)")

@@ -98,6 +98,17 @@ class _NoiseProcess:
         return np.clip(action + self.sample(), -1.0, 1.0)
 
 
+def check_burst_settings(kind: str, rate: float, steps_min: int, steps_max: int, phases: tuple[str, ...]) -> None:
+    """ValueError naming the field when a burst setting (see BurstSchedule) is out of range."""
+    if not 0.0 <= rate <= 1.0:
+        raise ValueError(f"{kind} rate={rate} must lie in [0, 1]")
+    if not 1 <= steps_min <= steps_max:
+        raise ValueError(f"{kind} steps {steps_min}..{steps_max}: need 1 <= min <= max")
+    unknown = sorted(set(phases) - set(EXPERT_PHASES))
+    if unknown:
+        raise ValueError(f"{kind} phases {unknown} unknown; valid: {', '.join(EXPERT_PHASES)}")
+
+
 @dataclass(frozen=True)
 class DriftBursts:
     """Off-path excursions of a few centimetres: at each step with probability `rate` (while
@@ -117,15 +128,9 @@ class DriftBursts:
     phases: tuple[str, ...] = ()
 
     def __post_init__(self) -> None:
-        if not 0.0 <= self.rate <= 1.0:
-            raise ValueError(f"drift bursts rate={self.rate} must lie in [0, 1]")
-        if not 1 <= self.steps_min <= self.steps_max:
-            raise ValueError(f"drift bursts steps {self.steps_min}..{self.steps_max}: need 1 <= min <= max")
+        check_burst_settings("drift bursts", self.rate, self.steps_min, self.steps_max, self.phases)
         if not 0.0 < self.speed <= 1.0:
             raise ValueError(f"drift bursts speed={self.speed} must lie in (0, 1]")
-        unknown = sorted(set(self.phases) - set(EXPERT_PHASES))
-        if unknown:
-            raise ValueError(f"drift bursts phases {unknown} unknown; valid: {', '.join(EXPERT_PHASES)}")
 
     @property
     def active(self) -> bool:
@@ -174,27 +179,38 @@ class BurstSchedule:
         return True
 
 
-class _BurstProcess:
-    def __init__(self, cfg: DriftBursts, rng: np.random.Generator) -> None:
-        self._rng = rng
-        self._schedule = BurstSchedule(rng, cfg.rate, cfg.steps_min, cfg.steps_max, cfg.phases)
-        self._speed = cfg.speed
-        self._velocity = np.zeros(2)
+class ScheduledBurstProcess:
+    """Base of a perturbation process whose bursts a BurstSchedule times (`schedule`)."""
+
+    def __init__(self, schedule: BurstSchedule) -> None:
+        self.schedule = schedule
 
     @property
     def in_burst(self) -> bool:
-        return self._schedule.in_burst
+        return self.schedule.in_burst
+
+    @property
+    def bursts(self) -> int:
+        return self.schedule.bursts
 
     @property
     def perturbed_steps(self) -> int:
-        return self._schedule.perturbed_steps
+        return self.schedule.perturbed_steps
+
+
+class _BurstProcess(ScheduledBurstProcess):
+    def __init__(self, cfg: DriftBursts, rng: np.random.Generator) -> None:
+        super().__init__(BurstSchedule(rng, cfg.rate, cfg.steps_min, cfg.steps_max, cfg.phases))
+        self._rng = rng
+        self._speed = cfg.speed
+        self._velocity = np.zeros(2)
 
     def apply(self, action: np.ndarray, phase: str = "",
               obs: Mapping[str, np.ndarray] | None = None) -> np.ndarray:
         """The executed action for the expert's `action`, computed in expert phase `phase`."""
-        if not self._schedule.step(phase):
+        if not self.schedule.step(phase):
             return action
-        if self._schedule.started:
+        if self.schedule.started:
             angle = self._rng.uniform(-np.pi, np.pi)
             self._velocity = self._speed * np.array([np.cos(angle), np.sin(angle)])
         out = np.array(action, dtype=np.float64)
