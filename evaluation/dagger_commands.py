@@ -12,7 +12,7 @@ DEFAULT_DESCEND_FROM_BELOW_M = 0.025
 
 
 def register_dagger(sub: argparse._SubParsersAction) -> None:
-    from sim.commands import PHASE_CHOICES, add_task_selection, int_range
+    from sim.commands import PHASE_CHOICES, add_close_xy_tol, add_task_selection, int_range
 
     p = sub.add_parser(
         "dagger", help="collect on-policy recovery demos: a checkpoint drives in bursts, the expert labels",
@@ -39,6 +39,7 @@ def register_dagger(sub: argparse._SubParsersAction) -> None:
                    help="expert: on the way to a grasp with the EE already below the hover height and within "
                         f"M metres of the grasp point in xy, descend from there instead of rising first "
                         f"(0..0.1; default {DEFAULT_DESCEND_FROM_BELOW_M}; 0 = the clean demos' expert)")
+    add_close_xy_tol(p)
     p.add_argument("--chunk-labels", type=bounded(int, 0, 64), default=8, metavar="H",
                    help="per step, the H actions the clean expert takes from that state (default 8, the "
                         "policies' chunk; 0 = none)")
@@ -66,10 +67,12 @@ def _dagger(args: argparse.Namespace) -> int:
         task_ids = selected_tasks(args)
         report = collect_demos(task_ids, args.episodes, args.out, workers=args.workers,
                                seed_start=args.seed_start, jpeg_quality=args.jpeg_quality,
-                               max_attempts_per_task=args.max_attempts, progress=not args.no_progress, noise=bursts, chunk_horizon=args.chunk_labels,
-                               expert_config=ExpertConfig(descend_from_below_m=args.descend_from_below))
+                               max_attempts_per_task=args.max_attempts, progress=not args.no_progress,
+                               noise=bursts, chunk_horizon=args.chunk_labels,
+                               expert_config=ExpertConfig(descend_from_below_m=args.descend_from_below,
+                                                          close_xy_tol_m=args.close_xy_tol))
     except (EvaluationError, SimError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
-    report["expert"] = {"descend_from_below_m": args.descend_from_below}
+    report["expert"] = {"descend_from_below_m": args.descend_from_below, "close_xy_tol_m": args.close_xy_tol}
     return print_demo_report(report, args.episodes, args.workers, args.json)

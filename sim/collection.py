@@ -311,11 +311,11 @@ def _demo_job(job: tuple[str, int, str, int, Perturbation | None, int, ExpertCon
             "perturbed_steps": record.perturbed_steps, "path": path, "wall_s": time.monotonic() - start}
 
 
-def _expert_job(job: tuple[str, int]) -> dict[str, Any]:
-    task_id, seed = job
+def _expert_job(job: tuple[str, int, ExpertConfig | None]) -> dict[str, Any]:
+    task_id, seed, expert_config = job
     assert _runner is not None
     start = time.monotonic()
-    result = run_expert_episode(_runner.env(task_id), seed)
+    result = run_expert_episode(_runner.env(task_id), seed, expert_config)
     result["wall_s"] = time.monotonic() - start
     return result
 
@@ -495,11 +495,13 @@ def collect_demos(task_ids: Sequence[str], episodes_per_task: int, out_dir: str 
 
 
 def evaluate_expert(task_ids: Sequence[str], episodes_per_task: int, *, seed_start: int = 0,
-                    workers: int = 2, progress: bool = True) -> dict[str, Any]:
-    """Success rate of the scripted expert over seeds seed_start.. per task (no rendering)."""
+                    workers: int = 2, progress: bool = True,
+                    expert_config: ExpertConfig | None = None) -> dict[str, Any]:
+    """Success rate of the scripted expert over seeds seed_start.. per task (no rendering);
+    `expert_config` tunes the expert (default ExpertConfig())."""
     if episodes_per_task < 1:
         raise ValueError(f"episodes_per_task must be >= 1, got {episodes_per_task}")
-    jobs = [(t, seed_start + i) for i in range(episodes_per_task) for t in task_ids]
+    jobs = [(t, seed_start + i, expert_config) for i in range(episodes_per_task) for t in task_ids]
     per_task: dict[str, list[dict[str, Any]]] = {t: [] for t in task_ids}
     start = time.monotonic()
     with _progress(len(jobs), "expert", progress) as bar:
@@ -519,4 +521,4 @@ def evaluate_expert(task_ids: Sequence[str], episodes_per_task: int, *, seed_sta
             "failed_seeds": sorted(r["seed"] for r in results if not r["success"]),
         })
     return {"episodes_per_task": episodes_per_task, "seed_start": seed_start, "workers": workers,
-            "wall_s": wall_s, "tasks": rows}
+            "expert_config": json.loads(_non_defaults(expert_config or ExpertConfig()) or "{}"), "wall_s": wall_s, "tasks": rows}

@@ -62,6 +62,7 @@ def add_task_selection(p: argparse.ArgumentParser) -> None:
 def _run_demos(args: argparse.Namespace) -> int:
     from sim.collection import ActionNoise, DriftBursts, Perturbation, collect_demos
     from sim.errors import SimError
+    from sim.expert import ExpertConfig
 
     if args.action_noise > 0 and args.drift_bursts > 0:
         print("error: --action-noise and --drift-bursts are two perturbations; give one of them", file=sys.stderr)
@@ -84,7 +85,8 @@ def _run_demos(args: argparse.Namespace) -> int:
         task_ids = selected_tasks(args)
         report = collect_demos(task_ids, args.episodes, args.out, workers=args.workers,
                                seed_start=args.seed_start, jpeg_quality=args.jpeg_quality,
-                               progress=not args.no_progress, noise=noise, chunk_horizon=args.chunk_labels)
+                               progress=not args.no_progress, noise=noise, chunk_horizon=args.chunk_labels,
+                               expert_config=ExpertConfig(close_xy_tol_m=args.close_xy_tol))
     except SimError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
@@ -115,11 +117,13 @@ def print_demo_report(report: dict[str, Any], episodes: int, workers: int, as_js
 def _run_expert(args: argparse.Namespace) -> int:
     from sim.collection import evaluate_expert
     from sim.errors import SimError
+    from sim.expert import ExpertConfig
 
     try:
         task_ids = selected_tasks(args)
         report = evaluate_expert(task_ids, args.episodes, seed_start=args.seed_start,
-                                 workers=args.workers, progress=not args.no_progress)
+                                 workers=args.workers, progress=not args.no_progress,
+                                 expert_config=ExpertConfig(close_xy_tol_m=args.close_xy_tol))
     except SimError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
@@ -137,6 +141,14 @@ def _run_expert(args: argparse.Namespace) -> int:
         print(f"below {args.min_success:.0%}: {', '.join(below)}", file=sys.stderr)
         return 1
     return 0
+
+
+def add_close_xy_tol(p: argparse.ArgumentParser) -> None:
+    """The expert's `--close-xy-tol` option (ExpertConfig.close_xy_tol_m)."""
+    p.add_argument("--close-xy-tol", type=bounded(float, 0, 0.03), default=0.0, metavar="M",
+                   help="the expert also closes the gripper once the hand is at or below grasp height within "
+                        "this xy distance (metres, 0..0.03) of the grasp point, a rule a policy can "
+                        "learn (default 0 = only within 5 mm in 3-D)")
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -175,6 +187,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                         "(a noise-free look-ahead from a copy of the simulation), the chunk labels "
                         "training uses for perturbed demos (0..64; default 0 = none; the policies' "
                         "chunk is 8)")
+    add_close_xy_tol(p)
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(handler=_run_demos)
 
@@ -187,5 +200,6 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--episodes", type=positive(int), default=50, help="episodes per task (default 50)")
     p.add_argument("--min-success", type=float, default=0.95,
                    help="success rate every task must reach for exit code 0 (default 0.95)")
+    add_close_xy_tol(p)
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(handler=_run_expert)

@@ -46,6 +46,11 @@ class ExpertConfig:
     # of the grasp point (a state a policy reaches, not the expert), descend from there instead of
     # rising to the hover point first.  0 = always rise (the default; every clean and DART set).
     descend_from_below_m: float = 0.0
+    # In descend, also close once the EE is at or below grasp height (less than fine_tol_m above it)
+    # and within this xy distance of the grasp point: a rule a policy that cannot resolve the last
+    # few millimetres can still learn.  The grasp holds at 1.5 cm offsets as reliably as at 0 (bench/expert_close_tolerance.py).
+    # 0 = close only within fine_tol_m in 3-D (the default; every set before the fourteenth session).
+    close_xy_tol_m: float = 0.0
 
     def __post_init__(self) -> None:
         if not 0 < self.position_gain <= 1:
@@ -54,6 +59,8 @@ class ExpertConfig:
             raise ValueError("ExpertConfig.close_steps and open_steps must be >= 1")
         if not 0.0 <= self.descend_from_below_m <= 0.1:
             raise ValueError(f"ExpertConfig.descend_from_below_m={self.descend_from_below_m} must lie in [0, 0.1]")
+        if not 0.0 <= self.close_xy_tol_m <= 0.03:
+            raise ValueError(f"ExpertConfig.close_xy_tol_m={self.close_xy_tol_m} must lie in [0, 0.03]")
 
 
 def _grasp_offset_m(kind: str) -> float:
@@ -207,7 +214,9 @@ class ScriptedExpert:
             return self._move(hover, self._grasp_yaw, OPEN)
         if phase == "descend":
             self._grasp_yaw = self._object_yaw(obj)
-            if np.linalg.norm(grasp - ee) < cfg.fine_tol_m or self._phase_steps > 25:
+            low = float(ee[2] - grasp[2]) < cfg.fine_tol_m
+            near_xy = float(np.linalg.norm(grasp[:2] - ee[:2])) < cfg.close_xy_tol_m
+            if np.linalg.norm(grasp - ee) < cfg.fine_tol_m or (low and near_xy) or self._phase_steps > 25:
                 self._goto("close")
             return self._move(grasp, self._grasp_yaw, OPEN, speed=0.7)
         if phase == "close":

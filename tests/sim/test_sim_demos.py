@@ -61,13 +61,16 @@ def test_cli_demos_with_two_workers_and_bad_suite(tmp_path: Path) -> None:
 
 
 def test_cli_expert_json() -> None:
-    proc = subprocess.run([sys.executable, "-m", "cloudedge", "expert", "--task", "pilot/bear_in_box_dynamic",
-                           "--episodes", "2", "--workers", "1", "--json", "--no-progress"],
-                          capture_output=True, text=True, timeout=120)
+    cmd = [sys.executable, "-m", "cloudedge", "expert", "--task", "pilot/bear_in_box_dynamic",
+           "--episodes", "2", "--workers", "1", "--json", "--no-progress", "--close-xy-tol", "0.02"]
+    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=120)
     assert proc.returncode == 0, proc.stderr
     report = json.loads(proc.stdout)
     assert report["tasks"][0]["task_id"] == "pilot/bear_in_box_dynamic"
     assert report["tasks"][0]["successes"] == 2
+    assert report["expert_config"] == {"close_xy_tol_m": 0.02}
+    bad = subprocess.run(cmd[:-1] + ["0.05"], capture_output=True, text=True, timeout=60)
+    assert bad.returncode == 2 and "--close-xy-tol" in bad.stderr
 
 
 def test_suite_choices_match_tasks() -> None:
