@@ -139,7 +139,7 @@ def test_cli_collects_and_reports_perturbed_steps(tiny_checkpoints: dict[str, Pa
     report = json.loads(out.stdout)
     assert report["episodes_run"] == 1
     assert report["action_noise"]["kind"] == "policy_bursts" and report["chunk_horizon"] == 8
-    assert report["expert"] == {"descend_from_below_m": 0.025}
+    assert report["expert"] == {"descend_from_below_m": 0.025, "close_xy_tol_m": 0.0}
     for f in demo_files(tmp_path / "d"):
         meta = read_episode_metadata(f)
         assert int(meta["perturbed_steps"]) > 0
