@@ -520,5 +520,6 @@ def evaluate_expert(task_ids: Sequence[str], episodes_per_task: int, *, seed_sta
             "mean_steps_success": float(np.mean([r["steps"] for r in ok])) if ok else None,
             "failed_seeds": sorted(r["seed"] for r in results if not r["success"]),
         })
+    changed = _non_defaults(expert_config or ExpertConfig())
     return {"episodes_per_task": episodes_per_task, "seed_start": seed_start, "workers": workers,
-            "expert_config": json.loads(_non_defaults(expert_config or ExpertConfig()) or "{}"), "wall_s": wall_s, "tasks": rows}
+            "expert_config": json.loads(changed) if changed else {}, "wall_s": wall_s, "tasks": rows}
