@@ -49,7 +49,8 @@ class ExpertConfig:
     # In descend, also close once the EE is at or below grasp height (less than fine_tol_m above it)
     # and within this xy distance of the grasp point: a rule a policy that cannot resolve the last
     # few millimetres can still learn.  The grasp holds at 1.5 cm offsets as reliably as at 0
-    # (bench/expert_close_tolerance.py).  0 = close only within fine_tol_m in 3-D (the default; every set before the fourteenth session).
+    # (bench/expert_close_tolerance.py).  0 = close only within fine_tol_m in 3-D (the default;
+    # every set before the fourteenth session).
     close_xy_tol_m: float = 0.0
 
     def __post_init__(self) -> None:
