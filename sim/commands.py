@@ -146,9 +146,9 @@ def _run_expert(args: argparse.Namespace) -> int:
 def add_close_xy_tol(p: argparse.ArgumentParser) -> None:
     """The expert's `--close-xy-tol` option (ExpertConfig.close_xy_tol_m)."""
     p.add_argument("--close-xy-tol", type=bounded(float, 0, 0.03), default=0.0, metavar="M",
-                   help="the expert also closes the gripper once the hand is at or below grasp height within "
-                        "this xy distance (metres, 0..0.03) of the grasp point, a rule a policy can "
-                        "learn (default 0 = only within 5 mm in 3-D)")
+                   help="the expert also closes the gripper once the hand is at or below grasp height "
+                        "within this xy distance (metres, 0..0.03) of the grasp point, a rule a "
+                        "policy can learn (default 0 = only within 5 mm in 3-D)")
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:

@@ -29,7 +29,7 @@ def test_the_offset_expert_holds_on_target_and_misses_far_off() -> None:
         assert not hasattr(env.world, "__dict__") or "pos" not in vars(env.world)  # the shift is undone
 
 
-def test_close_xy_tol_closes_at_grasp_height_within_the_xy_distance_only() -> None:
+def test_close_xy_tol_closes_low_beside_the_object_within_the_xy_distance_only() -> None:
     """At the expert's own closing height with the cube moved 1 cm aside, the default expert keeps
     descending (3-D rule: 5 mm); close_xy_tol_m=0.015 closes there and 0.005 does not; 2 cm above
     the grasp height it does not close.
