@@ -1,4 +1,4 @@
-"""CLI: `cloudedge eval sweep | report | train-vlash | diagnose | runtime | dagger`.  Cheap to import:
+"""CLI: `cloudedge eval sweep | report | compare | train-vlash | diagnose | runtime | dagger`.  Cheap to import:
 torch, mujoco and the evaluation modules load inside the handlers."""
 
 from __future__ import annotations
@@ -19,6 +19,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     sub = ev.add_subparsers(dest="eval_command", metavar="<eval command>", required=True)
     _register_sweep(sub)
     _register_report(sub)
+    _register_compare(sub)
     from evaluation.vlash_commands import register_train_vlash
     register_train_vlash(sub)
     from evaluation.diagnose_commands import register_diagnose
@@ -77,6 +78,38 @@ def _register_report(sub: argparse._SubParsersAction) -> None:
                    help="with --update-doc: rewrite the tables only, do not copy the PNGs beside the doc")
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
     p.set_defaults(handler=_report)
+
+
+def _register_compare(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("compare", help="paired comparison of heads (or groups of training seeds) on the same episodes",
+                       description="Compare sweeps of different checkpoints run with the same suites, d_max, "
+                                   "evaluation seeds and episodes, episode by episode: successes per head, "
+                                   "mean ± std over a group's heads, and McNemar's test (z and exact p) against "
+                                   "the first. A group NAME=DIR1,DIR2 is one recipe trained with several seeds; "
+                                   "two groups of equal size are paired head by head. Only the episodes every "
+                                   "head finished count.")
+    p.add_argument("results", nargs="+", metavar="DIR|NAME=DIR[,DIR...]",
+                   help="results dirs or groups; the first is the base")
+    p.add_argument("--method", default=None,
+                   help="the method to compare when a results dir holds several (default: the only one)")
+    p.add_argument("--json", action="store_true", help="print the comparison as JSON")
+    p.set_defaults(handler=_compare)
+
+
+def _compare(args: argparse.Namespace) -> int:
+    from evaluation.compare import compare_groups, format_comparison, parse_group
+    from evaluation.errors import EvaluationError
+
+    try:
+        rows = compare_groups([parse_group(t) for t in args.results], args.method)
+    except EvaluationError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    if args.json:
+        print(json.dumps([r.to_dict() for r in rows], indent=2))
+    else:
+        print(format_comparison(rows))
+    return 0
 
 
 def _csv(text: str | None, kind: type = str) -> list[Any] | None:

@@ -1,0 +1,143 @@
+"""Paired comparison of evaluation results.
+
+Heads evaluated by `cloudedge eval sweep` with the same suites, d_max, evaluation seeds and
+episodes saw the same initial states and delay streams, so they can be compared episode by
+episode: McNemar's test on the episodes only one of them solved.  One recipe trained with several
+seeds is a *group* of heads; two groups of equal size are paired head i with head i, every head's
+episodes pooled.  Only the episodes every compared head finished are counted."""
+
+from __future__ import annotations
+
+import math
+import statistics
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from evaluation.errors import EvalConfigError, ResultsStoreError
+from evaluation.store import RESULTS_FILE, read_records
+
+EpisodeKey = tuple[str, str, int, int, int]  # (suite, task, d_max, seed, episode)
+
+
+@dataclass(frozen=True)
+class Group:
+    """A named set of results dirs: one recipe's heads (one per training seed)."""
+
+    name: str
+    dirs: tuple[Path, ...]
+
+
+@dataclass(frozen=True)
+class GroupComparison:
+    """A group against the base group on their common episodes."""
+
+    name: str
+    episodes: int  # common episodes per head
+    successes: tuple[int, ...]  # per head
+    only_base: int | None  # paired (equal group sizes only): successes of base heads alone
+    only_this: int | None
+    z: float | None  # McNemar's z, (only_this - only_base) / sqrt(only_this + only_base)
+    p_value: float | None  # exact two-sided McNemar (binomial) p
+    per_d_max: dict[int, tuple[int, ...]]  # successes per head at each d_max
+
+    @property
+    def mean(self) -> float:
+        return statistics.fmean(self.successes)
+
+    @property
+    def std(self) -> float:
+        return statistics.stdev(self.successes) if len(self.successes) > 1 else 0.0
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"name": self.name, "episodes": self.episodes, "successes": list(self.successes),
+                "mean": self.mean, "std": self.std, "only_base": self.only_base, "only_this": self.only_this,
+                "z": self.z, "p_value": self.p_value,
+                "per_d_max": {str(d): list(v) for d, v in sorted(self.per_d_max.items())}}
+
+
+def parse_group(text: str) -> Group:
+    """`DIR` (a group of one, named after it) or `NAME=DIR[,DIR...]`."""
+    name, sep, rest = text.partition("=")
+    dirs = [d for d in (rest if sep else text).split(",") if d.strip()]
+    if not dirs or (sep and not name.strip()):
+        raise EvalConfigError(f"{text!r}: expected DIR or NAME=DIR[,DIR...]")
+    return Group(name.strip() if sep else text, tuple(Path(d.strip()) for d in dirs))
+
+
+def load_outcomes(results_dir: Path, method: str | None = None) -> dict[EpisodeKey, bool]:
+    """Success per episode of one method in a results dir (the only method there, or `method`)."""
+    path = Path(results_dir) / RESULTS_FILE
+    if not path.is_file():
+        raise ResultsStoreError(f"{path}: no results file (run `cloudedge eval sweep --out {results_dir}`)")
+    records = list(read_records(path))
+    methods = sorted({r["method"] for r in records})
+    if method is None:
+        if len(methods) != 1:
+            raise EvalConfigError(f"{results_dir} holds methods {methods}; pass --method (one of them)")
+        method = methods[0]
+    elif method not in methods:
+        raise EvalConfigError(f"--method {method!r} is not in {results_dir}; valid: {', '.join(methods)}")
+    return {(r["suite"], r["task"], int(r["d_max"]), int(r["seed"]), int(r["episode"])): bool(r["success"])
+            for r in records if r["method"] == method}
+
+
+def mcnemar_exact_p(only_a: int, only_b: int) -> float:
+    """Two-sided exact McNemar p: the binomial(n, 1/2) tail of the smaller discordant count, doubled."""
+    n = only_a + only_b
+    if n == 0:
+        return 1.0
+    tail = sum(math.comb(n, i) for i in range(min(only_a, only_b) + 1)) / 2.0 ** n
+    return min(1.0, 2.0 * tail)
+
+
+def compare_groups(groups: Sequence[Group], method: str | None = None) -> list[GroupComparison]:
+    """Every group against the first, on the episodes every head of every group finished."""
+    if len(groups) < 2:
+        raise EvalConfigError("compare needs a base and at least one other results dir or group")
+    outcomes = [[load_outcomes(d, method) for d in g.dirs] for g in groups]
+    common = set.intersection(*(set(o) for heads in outcomes for o in heads))
+    if not common:
+        raise EvalConfigError("the results share no episode (same suites, tasks, d_max, seeds and episodes)")
+    keys = sorted(common)
+    base = outcomes[0]
+    rows = []
+    for group, heads in zip(groups, outcomes):
+        per_d: dict[int, list[int]] = {}
+        for k in keys:
+            per_d.setdefault(k[2], [0] * len(heads))
+            for i, head in enumerate(heads):
+                per_d[k[2]][i] += head[k]
+        only_base = only_this = None
+        z = p = None
+        if len(heads) == len(base):
+            only_base = sum(b[k] and not h[k] for b, h in zip(base, heads) for k in keys)
+            only_this = sum(h[k] and not b[k] for b, h in zip(base, heads) for k in keys)
+            n = only_base + only_this
+            z = (only_this - only_base) / math.sqrt(n) if n else 0.0
+            p = mcnemar_exact_p(only_base, only_this)
+        rows.append(GroupComparison(group.name, len(keys), tuple(sum(h[k] for k in keys) for h in heads),
+                                    only_base, only_this, z, p, {d: tuple(v) for d, v in per_d.items()}))
+    return rows
+
+
+def format_comparison(rows: Sequence[GroupComparison]) -> str:
+    """A markdown table: successes per head, mean ± std, and the paired test against the first row."""
+    base = rows[0]
+    d_values = sorted(base.per_d_max)
+    head = ("| results | heads | successes per head (of {n}) | mean ± std | "
+            + " | ".join(f"d_max {d}" for d in d_values)
+            + f" | paired with {base.name}: only it / only this | z | exact p |").format(n=base.episodes)
+    lines = [head, "|" + "---|" * (7 + len(d_values))]
+    for i, r in enumerate(rows):
+        per_d = " | ".join(" / ".join(str(v) for v in r.per_d_max[d]) for d in d_values)
+        if i == 0:
+            paired = "– | – | –"
+        elif r.z is None:
+            paired = "– (group sizes differ) | – | –"
+        else:
+            paired = f"{r.only_base} / {r.only_this} | {r.z:+.1f} | {r.p_value:.3f}"
+        lines.append(f"| {r.name} | {len(r.successes)} | {' / '.join(map(str, r.successes))} | "
+                     f"{r.mean:.1f} ± {r.std:.1f} | {per_d} | {paired} |")
+    return "\n".join(lines)

@@ -1,0 +1,77 @@
+"""`cloudedge eval compare`: paired counts, McNemar's exact p, groups of training seeds, errors."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from evaluation.compare import compare_groups, format_comparison, mcnemar_exact_p, parse_group
+from evaluation.errors import EvalConfigError, ResultsStoreError
+
+
+def _write(d: Path, successes: list[bool], method: str = "cloudedge", d_max: int = 0, start: int = 0) -> Path:
+    d.mkdir(parents=True, exist_ok=True)
+    with open(d / "results.jsonl", "a") as fh:
+        for e, ok in enumerate(successes, start):
+            fh.write(json.dumps({"method": method, "suite": "goal", "task": "goal/t", "d_max": d_max,
+                                 "seed": 0, "episode": e, "success": ok}) + "\n")
+    return d
+
+
+def test_mcnemar_exact_p_matches_the_binomial_tail() -> None:
+    assert mcnemar_exact_p(0, 0) == 1.0
+    assert mcnemar_exact_p(0, 6) == pytest.approx(2 / 64)
+    assert mcnemar_exact_p(6, 0) == pytest.approx(2 / 64)
+    assert mcnemar_exact_p(1, 4) == pytest.approx(2 * (1 + 5) / 32)
+    assert mcnemar_exact_p(5, 5) == 1.0
+
+
+def test_pairs_episodes_and_groups_head_by_head(tmp_path: Path) -> None:
+    a = _write(tmp_path / "a", [True, True, False, False, True])
+    b = _write(tmp_path / "b", [True, False, True, True, True, True])  # one episode more: not common
+    a2 = _write(tmp_path / "a2", [False, False, False, False, True])
+    b2 = _write(tmp_path / "b2", [True, True, True, True, True])
+    rows = compare_groups([parse_group(str(a)), parse_group(str(b))])
+    assert rows[1].episodes == 5 and rows[0].successes == (3,) and rows[1].successes == (4,)
+    assert (rows[1].only_base, rows[1].only_this) == (1, 2)
+    assert rows[1].z == pytest.approx(1 / 3 ** 0.5)
+    groups = compare_groups([parse_group(f"A={a},{a2}"), parse_group(f"B={b},{b2}"), parse_group(f"C={b}")])
+    assert groups[0].successes == (3, 1) and groups[0].mean == 2.0
+    assert (groups[1].only_base, groups[1].only_this) == (1 + 0, 2 + 4)  # a vs b, a2 vs b2
+    assert groups[2].z is None  # sizes differ: no pairing
+    table = format_comparison(groups)
+    assert "| A | 2 | 3 / 1 | 2.0 ± 1.4 |" in table and "group sizes differ" in table
+
+
+def test_bad_inputs_name_the_problem(tmp_path: Path) -> None:
+    a = _write(tmp_path / "a", [True])
+    _write(a, [False], method="single_path")
+    c = _write(tmp_path / "c", [True], d_max=10)
+    with pytest.raises(EvalConfigError, match="cloudedge.*single_path"):
+        compare_groups([parse_group(str(a)), parse_group(str(c))])
+    with pytest.raises(EvalConfigError, match="share no episode"):
+        compare_groups([parse_group(str(a)), parse_group(str(c))], method="cloudedge")
+    with pytest.raises(EvalConfigError, match="valid: cloudedge, single_path"):
+        compare_groups([parse_group(str(a)), parse_group(str(a))], method="vlash")
+    with pytest.raises(ResultsStoreError, match="no results file"):
+        compare_groups([parse_group(str(a)), parse_group(str(tmp_path / "missing"))], method="cloudedge")
+    with pytest.raises(EvalConfigError, match="NAME=DIR"):
+        parse_group("=x")
+    with pytest.raises(EvalConfigError, match="a base and at least one"):
+        compare_groups([parse_group(str(a))])
+
+
+def test_cli_json_and_exit_codes(tmp_path: Path) -> None:
+    a = _write(tmp_path / "a", [False] * 6)
+    b = _write(tmp_path / "b", [True] * 6)
+    cmd = [sys.executable, "-m", "cloudedge", "eval", "compare", str(a), f"new={b}", "--json"]
+    out = subprocess.run(cmd, capture_output=True, text=True, timeout=60)
+    assert out.returncode == 0, out.stderr
+    rows = json.loads(out.stdout)
+    assert rows[1]["name"] == "new" and rows[1]["only_this"] == 6 and rows[1]["p_value"] == pytest.approx(2 / 64)
+    bad = subprocess.run(cmd[:5] + [str(a)], capture_output=True, text=True, timeout=60)
+    assert bad.returncode == 2 and "at least one" in bad.stderr
