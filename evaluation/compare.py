@@ -36,7 +36,7 @@ class GroupComparison:
     name: str
     episodes: int  # common episodes per head
     successes: tuple[int, ...]  # per head
-    only_base: int | None  # paired (equal group sizes only): successes of base heads alone
+    only_base: int | None  # paired (not the base; equal group sizes only): successes of base heads alone
     only_this: int | None
     z: float | None  # McNemar's z, (only_this - only_base) / sqrt(only_this + only_base)
     p_value: float | None  # exact two-sided McNemar (binomial) p
@@ -79,8 +79,14 @@ def load_outcomes(results_dir: Path, method: str | None = None) -> dict[EpisodeK
         method = methods[0]
     elif method not in methods:
         raise EvalConfigError(f"--method {method!r} is not in {results_dir}; valid: {', '.join(methods)}")
-    return {(r["suite"], r["task"], int(r["d_max"]), int(r["seed"]), int(r["episode"])): bool(r["success"])
-            for r in records if r["method"] == method}
+    out: dict[EpisodeKey, bool] = {}
+    for r in records:
+        if r["method"] != method:
+            continue
+        if not isinstance(r.get("success"), bool):
+            raise ResultsStoreError(f"{path}: a record of episode {r['episode']} has no boolean 'success'")
+        out[(r["suite"], r["task"], int(r["d_max"]), int(r["seed"]), int(r["episode"]))] = r["success"]
+    return out
 
 
 def mcnemar_exact_p(only_a: int, only_b: int) -> float:
@@ -111,7 +117,7 @@ def compare_groups(groups: Sequence[Group], method: str | None = None) -> list[G
                 per_d[k[2]][i] += head[k]
         only_base = only_this = None
         z = p = None
-        if len(heads) == len(base):
+        if heads is not base and len(heads) == len(base):
             only_base = sum(b[k] and not h[k] for b, h in zip(base, heads) for k in keys)
             only_this = sum(h[k] and not b[k] for b, h in zip(base, heads) for k in keys)
             n = only_base + only_this

@@ -42,7 +42,7 @@ def test_pairs_episodes_and_groups_head_by_head(tmp_path: Path) -> None:
     groups = compare_groups([parse_group(f"A={a},{a2}"), parse_group(f"B={b},{b2}"), parse_group(f"C={b}")])
     assert groups[0].successes == (3, 1) and groups[0].mean == 2.0
     assert (groups[1].only_base, groups[1].only_this) == (1 + 0, 2 + 4)  # a vs b, a2 vs b2
-    assert groups[2].z is None  # sizes differ: no pairing
+    assert groups[2].z is None and groups[0].z is None  # sizes differ / the base itself: no pairing
     table = format_comparison(groups)
     assert "| A | 2 | 3 / 1 | 2.0 ± 1.4 |" in table and "group sizes differ" in table
 
@@ -63,6 +63,12 @@ def test_bad_inputs_name_the_problem(tmp_path: Path) -> None:
         parse_group("=x")
     with pytest.raises(EvalConfigError, match="a base and at least one"):
         compare_groups([parse_group(str(a))])
+    torn = tmp_path / "t"
+    torn.mkdir()
+    (torn / "results.jsonl").write_text(json.dumps({"method": "cloudedge", "suite": "goal", "task": "goal/t",
+                                                    "d_max": 0, "seed": 0, "episode": 0}) + "\n")
+    with pytest.raises(ResultsStoreError, match="boolean 'success'"):
+        compare_groups([parse_group(str(torn)), parse_group(str(c))])
 
 
 def test_cli_json_and_exit_codes(tmp_path: Path) -> None:
