@@ -16,9 +16,11 @@ from pathlib import Path
 from typing import Any
 
 from evaluation.errors import EvalConfigError, ResultsStoreError
-from evaluation.store import RESULTS_FILE, read_records
+from evaluation.store import KEY_FIELDS, RESULTS_FILE, read_records, record_key
 
-EpisodeKey = tuple[str, str, int, int, int]  # (suite, task, d_max, seed, episode)
+EPISODE_FIELDS: tuple[str, ...] = tuple(f for f in KEY_FIELDS if f != "method")  # one episode, any head
+EpisodeKey = tuple[Any, ...]  # values of EPISODE_FIELDS
+_D_MAX = EPISODE_FIELDS.index("d_max")
 
 
 @dataclass(frozen=True)
@@ -85,7 +87,7 @@ def load_outcomes(results_dir: Path, method: str | None = None) -> dict[EpisodeK
             continue
         if not isinstance(r.get("success"), bool):
             raise ResultsStoreError(f"{path}: a record of episode {r['episode']} has no boolean 'success'")
-        out[(r["suite"], r["task"], int(r["d_max"]), int(r["seed"]), int(r["episode"]))] = r["success"]
+        out[record_key(r, EPISODE_FIELDS)] = r["success"]
     return out
 
 
@@ -112,9 +114,10 @@ def compare_groups(groups: Sequence[Group], method: str | None = None) -> list[G
     for group, heads in zip(groups, outcomes):
         per_d: dict[int, list[int]] = {}
         for k in keys:
-            per_d.setdefault(k[2], [0] * len(heads))
+            d_max = k[_D_MAX]
+            per_d.setdefault(d_max, [0] * len(heads))
             for i, head in enumerate(heads):
-                per_d[k[2]][i] += head[k]
+                per_d[d_max][i] += head[k]
         only_base = only_this = None
         z = p = None
         if heads is not base and len(heads) == len(base):

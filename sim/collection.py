@@ -277,11 +277,16 @@ class EpisodeRunner:
         )
 
 
+def _changed_fields(config: ExpertConfig) -> dict[str, Any]:
+    """The fields of `config` that differ from ExpertConfig()."""
+    default = ExpertConfig()
+    return {f.name: getattr(config, f.name) for f in fields(config)
+            if getattr(config, f.name) != getattr(default, f.name)}
+
+
 def _non_defaults(config: ExpertConfig) -> str:
     """JSON of the fields of `config` that differ from ExpertConfig(), "" when none do."""
-    default = ExpertConfig()
-    changed = {f.name: getattr(config, f.name) for f in fields(config)
-               if getattr(config, f.name) != getattr(default, f.name)}
+    changed = _changed_fields(config)
     return json.dumps(changed, sort_keys=True) if changed else ""
 
 
@@ -520,6 +525,5 @@ def evaluate_expert(task_ids: Sequence[str], episodes_per_task: int, *, seed_sta
             "mean_steps_success": float(np.mean([r["steps"] for r in ok])) if ok else None,
             "failed_seeds": sorted(r["seed"] for r in results if not r["success"]),
         })
-    changed = _non_defaults(expert_config or ExpertConfig())
     return {"episodes_per_task": episodes_per_task, "seed_start": seed_start, "workers": workers,
-            "expert_config": json.loads(changed) if changed else {}, "wall_s": wall_s, "tasks": rows}
+            "expert_config": _changed_fields(expert_config or ExpertConfig()), "wall_s": wall_s, "tasks": rows}
