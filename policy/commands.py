@@ -47,6 +47,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                    help="stage 2: add W × the L1 of an auxiliary waypoint output read from z_t (the offset of the "
                         "expert's next gripper-switch EE position from the current one; training only, "
                         "docs/training.md). 0 / absent: off, as in the paper")
+    p.add_argument("--ema-decay", type=float, default=None, metavar="D",
+                   help="keep an exponential moving average of the trainable weights, decay D per step (e.g. "
+                        "0.995: about the last 200 steps); the checkpoint in --out holds the average and "
+                        "<out>/raw the last step's weights. 0 / absent: off (docs/training.md)")
     p.add_argument("--edge-keypoints", type=int, default=None, metavar="K",
                    help="stage 2: give the vision head a trainable keypoint pathway (a small conv net with a "
                         "spatial soft-argmax) on the raw current wrist image, K keypoints, trained end to end; "
@@ -142,7 +146,8 @@ def _train(args: argparse.Namespace) -> int:
     torch.set_num_threads(args.threads)
     names = list(dict.fromkeys(args.config))
     overrides = {k: v for k, v in (("seed", args.seed), ("batch_size", args.batch_size),
-                                   ("holdout_every", args.holdout_every), ("lambda_max", args.lambda_max))
+                                   ("holdout_every", args.holdout_every), ("lambda_max", args.lambda_max),
+                                   ("ema_decay", args.ema_decay))
                  if v is not None}
     steps = args.steps or []
     if len(steps) not in (0, 1, len(names)):

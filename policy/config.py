@@ -165,6 +165,9 @@ class TrainConfig:
     # weight of the auxiliary waypoint L1 (model.waypoint_aux; offsets in units of WAYPOINT_SCALE_M)
     # added to the action loss; 0 = off (paper-faithful)
     waypoint_weight: float = 0.0
+    # per-step decay of an exponential moving average of the trainable weights (policy.weight_average);
+    # the checkpoint then holds the average and <out>/raw the last step's weights; 0 = off
+    ema_decay: float = 0.0
 
     def __post_init__(self) -> None:
         _check_choice("stage", self.stage, STAGES)
@@ -179,6 +182,9 @@ class TrainConfig:
             raise ConfigError("lambda_warmup_steps and lr_warmup_steps must be >= 0")
         if self.waypoint_weight < 0:
             raise ConfigError(f"waypoint_weight={self.waypoint_weight} must be >= 0")
+        if not 0.0 <= self.ema_decay < 1.0:
+            raise ConfigError(f"ema_decay={self.ema_decay} must lie in [0, 1) (0 = off; e.g. 0.995 averages "
+                              f"over about the last 200 steps)")
         if (self.waypoint_weight > 0) != self.model.waypoint_aux:
             raise ConfigError(f"waypoint_weight={self.waypoint_weight} needs model.waypoint_aux="
                               f"{self.waypoint_weight > 0} (got {self.model.waypoint_aux}); --waypoint-weight sets both")

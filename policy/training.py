@@ -31,6 +31,7 @@ from policy.feature_cache import DemoArraysLike, FeatureCache, build_cache, fing
 from policy.heads import WAYPOINT_SCALE_M
 from policy.lora import apply_lora, freeze_all_but_lora
 from policy.model import STAT_BUFFERS, PolicyModel
+from policy.weight_average import WeightAverage
 
 logger = logging.getLogger(__name__)
 
@@ -41,6 +42,7 @@ BACKBONE_FIELDS: tuple[str, ...] = ("chunk_len", "action_dim", "proprio_dim", "i
                                     "spatial_channels", "spatial_shift_px")
 STATE_TENSORS = "train_state.safetensors"
 STATE_JSON = "train_state.json"
+RAW_SUBDIR = "raw"  # with ema_decay > 0: the last step's weights, a checkpoint of their own
 
 
 def lambda_at(step: int, cfg: TrainConfig) -> float:
@@ -291,6 +293,7 @@ class Trainer:
         self.init_from = str(init_from) if init_from is not None else None
         self.params = trainable_parameters(self.model, cfg.stage)
         self.opt = torch.optim.AdamW(self.params, lr=cfg.lr, weight_decay=cfg.weight_decay)
+        self.ema = WeightAverage(self.params, cfg.ema_decay) if cfg.ema_decay > 0 else None
         self.step = 0
         self.elapsed_s = 0.0
         self.recent: list[tuple[float, float, float]] = []  # (loss, L_fresh, L_stale) of recent steps
@@ -307,6 +310,8 @@ class Trainer:
             for k in ("exp_avg", "exp_avg_sq", "step"):
                 if k in st:
                     tensors[f"opt.{i}.{k}"] = torch.as_tensor(st[k]).contiguous().clone()
+        if self.ema is not None:
+            tensors.update(self.ema.state_tensors("ema."))
         tensors["torch_rng"] = torch.get_rng_state()
         tmp = self.out_dir / (STATE_TENSORS + ".tmp")
         save_file(tensors, str(tmp))
@@ -338,6 +343,12 @@ class Trainer:
         for i, p in enumerate(self.params):
             if f"opt.{i}.exp_avg" in tensors:
                 self.opt.state[p] = {k: tensors[f"opt.{i}.{k}"] for k in ("step", "exp_avg", "exp_avg_sq")}
+        if self.ema is not None:
+            try:
+                self.ema.load_state_tensors(tensors, "ema.")
+            except (KeyError, ValueError) as exc:
+                raise CheckpointError(f"--resume: the weight average in {self.out_dir / STATE_TENSORS} does not "
+                                      f"match this run ({exc})") from exc
         torch.set_rng_state(tensors["torch_rng"])
         self.rng.bit_generator.state = state["rng"]
         self.step = int(state["step"])
@@ -369,6 +380,8 @@ class Trainer:
         loss.backward()
         torch.nn.utils.clip_grad_norm_(self.params, 1.0)
         self.opt.step()
+        if self.ema is not None:
+            self.ema.update()
         self.step += 1
         self.recent.append((float(loss.detach()), l_f, l_s))
         del self.recent[:-100]
@@ -413,7 +426,16 @@ class Trainer:
         bar.close()
         self.save_state()
         summary = self.summary()
-        save_checkpoint(self.out_dir, self.model, summary)
+        if self.ema is None:
+            save_checkpoint(self.out_dir, self.model, summary)
+            return summary
+        raw = {**summary, "summary": {**summary["summary"], "weights": "last step"}}
+        save_checkpoint(self.out_dir / RAW_SUBDIR, self.model, raw)
+        summary["summary"].update(weights="ema", ema_updates=self.ema.updates)
+        with self.ema.swapped_in():
+            save_checkpoint(self.out_dir, self.model, summary)
+        logger.info("%s: weight average in %s, last step's weights in %s", self.cfg.name, self.out_dir,
+                    self.out_dir / RAW_SUBDIR)
         return summary
 
     def summary(self) -> dict[str, Any]:

@@ -341,3 +341,51 @@ def test_edge_keypoints_config_is_validated_and_release_keeps_the_edge_images(sy
     assert make_batch(light, m, light.train_frames[:2], None).edge_images.shape[1] == 1
     with pytest.raises(ConfigError, match="edge_keypoint_cameras='thermal' is invalid"):
         dataclasses.replace(m, edge_keypoint_cameras=("thermal",))
+
+
+def test_ema_checkpoint_holds_the_average_raw_the_last_step_and_resume_keeps_both(data, stage1, tmp_path) -> None:
+    from policy.weight_average import WeightAverage
+
+    cfg4 = dataclasses.replace(preset("cloudedge"), steps=4, ema_decay=0.5, **STEPS)
+    straight = Trainer(cfg4, data, tmp_path / "b", init_from=stage1)
+    # the average the trainer should end with, from its parameters after each step
+    shadow = WeightAverage(straight.params, 0.5)
+    for _ in range(4):
+        straight.train_step()
+        shadow.update()
+    b = tmp_path / "b2"  # the same run in a fresh trainer (same seed), through run() and its checkpoints
+    summary = Trainer(cfg4, data, b, init_from=stage1).run(progress=False)
+    assert summary["summary"]["weights"] == "ema" and summary["summary"]["ema_updates"] == 4
+    ema, meta = load_checkpoint(b)
+    raw, raw_meta = load_checkpoint(b / "raw")
+    assert meta["train"]["ema_decay"] == 0.5 and raw_meta["summary"]["weights"] == "last step"
+    names = {id(p): n for n, p in straight.model.named_parameters()}
+    ema_sd, raw_sd = ema.state_dict(), raw.state_dict()
+    for p, a in zip(straight.params, shadow.averages()):
+        name = names[id(p)]
+        torch.testing.assert_close(ema_sd[name], a, msg=name)  # same seed, same steps: the same average
+        torch.testing.assert_close(raw_sd[name], p.detach(), msg=name)
+    assert any(not torch.equal(ema_sd[names[id(p)]], raw_sd[names[id(p)]]) for p in straight.params)
+    frozen = [k for k, v in straight.model.named_parameters() if not v.requires_grad]
+    assert frozen and all(torch.equal(ema_sd[k], raw_sd[k]) for k in frozen)
+    # two steps, then resumed to four: the same two checkpoints as the straight run
+    cfg2 = dataclasses.replace(cfg4, steps=2)
+    Trainer(cfg2, data, tmp_path / "a", init_from=stage1).run(progress=False)
+    resumed = Trainer(cfg4, data, tmp_path / "a", init_from=stage1)
+    resumed.load_state()
+    assert resumed.ema is not None and resumed.ema.updates == 2
+    resumed.run(progress=False)
+    for sub in ("", "raw"):
+        x = load_file(str(tmp_path / "a" / sub / "model.safetensors"))
+        y = load_file(str(b / sub / "model.safetensors"))
+        for k in x:
+            torch.testing.assert_close(x[k], y[k], atol=0, rtol=0, msg=f"{sub or 'ema'}:{k}")
+    with pytest.raises(CheckpointMismatchError, match="ema_decay"):
+        Trainer(dataclasses.replace(cfg4, ema_decay=0.9), data, tmp_path / "a", init_from=stage1).load_state()
+
+
+def test_ema_decay_is_validated(tmp_path, capsys) -> None:
+    with pytest.raises(ConfigError, match=r"ema_decay=1.0 must lie in \[0, 1\)"):
+        dataclasses.replace(preset("cloudedge"), ema_decay=1.0)
+    assert "ema_decay=-0.5 must lie in [0, 1)" in _train_cli_error(tmp_path, capsys, "--config", "cloudedge",
+                                                                   "--ema-decay", "-0.5")
