@@ -254,10 +254,15 @@ def _offline_eval(args: argparse.Namespace) -> int:
         return 0
     print(f"{result['states']} held-out states from {result['heldout_episodes']} episodes "
           f"(backbone proprio: {'current' if result['current_proprio'] else 'of t-d'})")
-    print("model".ljust(24) + "".join(f"d={d}".rjust(8) for d in delays) + "   E(dmax)/E(0)")
+    print("model".ljust(24) + "".join(f"d={d}".rjust(8) for d in delays) + "   E(dmax)/E(0)"
+          + "   E(0) on closing states   gripper E(0)")
     for m in result["models"]:
         row = "".join(f"{m['per_delay'][str(d)]['e_demo']:8.4f}" for d in delays)
-        print(f"{str(m['name'])[:23]:<24}{row}   {m['ratio_stale_max_over_fresh']:.2f}")
+        zero = m["per_delay"]["0"]
+        close = ("–" if zero["e_demo_closing"] is None else
+                 f"{zero['e_demo_closing']:.4f} (n={m['closing_states']})")
+        print(f"{str(m['name'])[:23]:<24}{row}   {m['ratio_stale_max_over_fresh']:13.2f}   {close:>22}   "
+              f"{zero['e_demo_per_dim'][-1]:12.4f}")
     return 0
 
 

@@ -6,6 +6,9 @@ the cloud would have received; `current_proprio=True` keeps proprio current as t
 does) while the edge head always gets the current z_t.  Reported per model and d, in normalised
 action units (the checkpoint's q01/q99 bounds):
   E_demo(d) = E|â(d) − a|   D_a(d) = E|â(d) − â(0)|   D_h(d) = E[1 − cos(h_t, h_{t-d})]   κ = D_a/(D_h+ε)
+and E_demo per action dimension, and over the *closing states* only: those whose target chunk
+closes the gripper while its first action still holds it open (the states where the head decides
+when to grasp; the gripper is the last action dimension, > 0 closes).
 """
 
 from __future__ import annotations
@@ -27,6 +30,12 @@ DELAYS: tuple[int, ...] = (0, 1, 3, 5, 8, 10, 15, 20)
 EPS = 1e-6
 
 
+def closing_states(target: torch.Tensor) -> torch.Tensor:
+    """Rows of a (N, T, A) env-unit action chunk whose gripper opens the chunk and closes within it."""
+    grip = target[:, :, -1]
+    return (grip[:, 0] <= 0) & (grip > 0).any(dim=1)
+
+
 def eval_states(data: TrainData, max_delay: int, max_states: int, seed: int) -> np.ndarray:
     """Held-out frames with step ≥ max_delay, subsampled to at most `max_states` (fixed seed)."""
     frames = data.heldout_frames
@@ -44,10 +53,15 @@ def evaluate_model(checkpoint_dir: Path, data: TrainData, frames: np.ndarray,
     model, config = load_checkpoint(checkpoint_dir)
     cfg = model.cfg
     sums = {d: {"e_demo": 0.0, "d_a": 0.0, "d_h": 0.0} for d in delays}
+    per_dim = {d: torch.zeros(cfg.action_dim, dtype=torch.float64) for d in delays}
+    closing = {d: 0.0 for d in delays}
+    n_closing = 0
     for s in range(0, len(frames), batch_size):
         f = frames[s:s + batch_size]
         fresh = make_batch(data, cfg, f, None)
         target = model.normalize_actions(fresh.target)
+        close = closing_states(fresh.target)
+        n_closing += int(close.sum())
         p_now = model.normalize_proprio(fresh.proprio)
         h0 = a0 = None
         for d in sorted(delays):
@@ -59,7 +73,10 @@ def evaluate_model(checkpoint_dir: Path, data: TrainData, frames: np.ndarray,
                 h0, a0 = h, a
             assert h0 is not None and a0 is not None, "delays must include 0"
             cos = torch.nn.functional.cosine_similarity(h.flatten(1), h0.flatten(1), dim=1)
-            sums[d]["e_demo"] += float((a - target).abs().mean(dim=(1, 2)).sum())
+            err = (a - target).abs()
+            sums[d]["e_demo"] += float(err.mean(dim=(1, 2)).sum())
+            per_dim[d] += err.mean(dim=1).sum(dim=0).double()
+            closing[d] += float(err[close].mean(dim=(1, 2)).sum())
             sums[d]["d_a"] += float((a - a0).abs().mean(dim=(1, 2)).sum())
             sums[d]["d_h"] += float((1.0 - cos).sum())
     n = len(frames)
@@ -67,11 +84,14 @@ def evaluate_model(checkpoint_dir: Path, data: TrainData, frames: np.ndarray,
     for d in delays:
         m = {k: v / n for k, v in sums[d].items()}
         m["kappa"] = m["d_a"] / (m["d_h"] + EPS) if d else None
+        m["e_demo_per_dim"] = [float(v) / n for v in per_dim[d]]
+        m["e_demo_closing"] = closing[d] / n_closing if n_closing else None
         per_delay[str(d)] = m
     e0 = per_delay[str(min(delays))]["e_demo"]
     e_max = per_delay[str(max(delays))]["e_demo"]
     return {"checkpoint": str(checkpoint_dir), "head": cfg.head, "name": config.get("train", {}).get("name"),
-            "per_delay": per_delay, "ratio_stale_max_over_fresh": e_max / max(e0, EPS)}
+            "per_delay": per_delay, "ratio_stale_max_over_fresh": e_max / max(e0, EPS),
+            "closing_states": n_closing}
 
 
 def offline_eval(checkpoints: Sequence[Path], data: TrainData, delays: Sequence[int] = DELAYS,

@@ -163,6 +163,30 @@ def test_offline_eval_reports_per_delay_metrics(data, stage1, tmp_path) -> None:
         assert zero["d_a"] == 0.0 and abs(zero["d_h"]) < 1e-5 and zero["kappa"] is None
         assert far["d_h"] > 0 and far["e_demo"] > 0
         assert m["ratio_stale_max_over_fresh"] == pytest.approx(far["e_demo"] / zero["e_demo"])
+        for row in (zero, far):  # the per-dimension errors average to E_demo
+            assert len(row["e_demo_per_dim"]) == 7
+            assert np.mean(row["e_demo_per_dim"]) == pytest.approx(row["e_demo"], rel=1e-5)
+    # the closing states: held-out frames (step >= 3 here) whose 8-step chunk opens and closes the gripper
+    near = offline_eval([tmp_path / "ce"], data, delays=(0, 3), max_states=10_000)
+    grip = np.asarray(data.demos.actions[:, 6])
+    frames = data.heldout_frames[data.index.step[data.heldout_frames] >= 3]
+    ep = data.index.episode
+    expected = sum(1 for t in frames if grip[t] <= 0 and any(
+        grip[j] > 0 for j in range(t, t + 8) if j < len(grip) and ep[j] == ep[t]))
+    m = near["models"][0]
+    assert m["closing_states"] == expected > 0
+    assert m["per_delay"]["0"]["e_demo_closing"] > 0
+    assert result["models"][0]["closing_states"] == 0 and result["models"][0]["per_delay"]["0"]["e_demo_closing"] is None
+
+
+def test_closing_states_are_chunks_that_open_then_close() -> None:
+    from policy.offline_eval import closing_states
+
+    chunks = torch.full((4, 3, 7), -1.0)
+    chunks[1, 2, 6] = 1.0  # opens, closes at its last step: a closing state
+    chunks[2, :, 6] = 1.0  # closed throughout: not one
+    chunks[3, 0, 6] = 1.0  # closed first, then opens: not one
+    assert closing_states(chunks).tolist() == [False, True, False, False]
 
 
 def _train_cli_error(tmp_path: Path, capsys, *argv: str) -> str:
