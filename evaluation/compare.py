@@ -49,8 +49,9 @@ class GroupComparison:
         return statistics.fmean(self.successes)
 
     @property
-    def std(self) -> float:
-        return statistics.stdev(self.successes) if len(self.successes) > 1 else 0.0
+    def std(self) -> float | None:
+        """Sample std over the heads; None for one head (undefined)."""
+        return statistics.stdev(self.successes) if len(self.successes) > 1 else None
 
     def to_dict(self) -> dict[str, Any]:
         return {"name": self.name, "episodes": self.episodes, "successes": list(self.successes),
@@ -148,5 +149,5 @@ def format_comparison(rows: Sequence[GroupComparison]) -> str:
         else:
             paired = f"{r.only_base} / {r.only_this} | {r.z:+.1f} | {r.p_value:.3f}"
         lines.append(f"| {r.name} | {len(r.successes)} | {' / '.join(map(str, r.successes))} | "
-                     f"{r.mean:.1f} ± {r.std:.1f} | {per_d} | {paired} |")
+                     f"{r.mean:.1f}{'' if r.std is None else f' ± {r.std:.1f}'} | {per_d} | {paired} |")
     return "\n".join(lines)

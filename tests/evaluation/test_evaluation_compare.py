@@ -45,6 +45,7 @@ def test_pairs_episodes_and_groups_head_by_head(tmp_path: Path) -> None:
     assert groups[2].z is None and groups[0].z is None  # sizes differ / the base itself: no pairing
     table = format_comparison(groups)
     assert "| A | 2 | 3 / 1 | 2.0 ± 1.4 |" in table and "group sizes differ" in table
+    assert "| C | 1 | 4 | 4.0 |" in table and groups[2].std is None  # one head: no spread to give
 
 
 def test_bad_inputs_name_the_problem(tmp_path: Path) -> None:
