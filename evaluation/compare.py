@@ -43,6 +43,8 @@ class GroupComparison:
     z: float | None  # McNemar's z, (only_this - only_base) / sqrt(only_this + only_base)
     p_value: float | None  # exact two-sided McNemar (binomial) p
     per_d_max: dict[int, tuple[int, ...]]  # successes per head at each d_max
+    # paired groups only: (only_base, only_this, exact p) over each d_max's episodes
+    paired_per_d_max: dict[int, tuple[int, int, float]] | None = None
 
     @property
     def mean(self) -> float:
@@ -57,7 +59,10 @@ class GroupComparison:
         return {"name": self.name, "episodes": self.episodes, "successes": list(self.successes),
                 "mean": self.mean, "std": self.std, "only_base": self.only_base, "only_this": self.only_this,
                 "z": self.z, "p_value": self.p_value,
-                "per_d_max": {str(d): list(v) for d, v in sorted(self.per_d_max.items())}}
+                "per_d_max": {str(d): list(v) for d, v in sorted(self.per_d_max.items())},
+                "paired_per_d_max": None if self.paired_per_d_max is None else {
+                    str(d): {"only_base": a, "only_this": b, "p_value": pv}
+                    for d, (a, b, pv) in sorted(self.paired_per_d_max.items())}}
 
 
 def parse_group(text: str) -> Group:
@@ -121,14 +126,21 @@ def compare_groups(groups: Sequence[Group], method: str | None = None) -> list[G
                 per_d[d_max][i] += head[k]
         only_base = only_this = None
         z = p = None
+        paired_d: dict[int, tuple[int, int, float]] | None = None
         if heads is not base and len(heads) == len(base):
             only_base = sum(b[k] and not h[k] for b, h in zip(base, heads) for k in keys)
             only_this = sum(h[k] and not b[k] for b, h in zip(base, heads) for k in keys)
             n = only_base + only_this
             z = (only_this - only_base) / math.sqrt(n) if n else 0.0
             p = mcnemar_exact_p(only_base, only_this)
+            paired_d = {}
+            for d_max in sorted(per_d):
+                ks = [k for k in keys if k[_D_MAX] == d_max]
+                a = sum(b[k] and not h[k] for b, h in zip(base, heads) for k in ks)
+                c = sum(h[k] and not b[k] for b, h in zip(base, heads) for k in ks)
+                paired_d[d_max] = (a, c, mcnemar_exact_p(a, c))
         rows.append(GroupComparison(group.name, len(keys), tuple(sum(h[k] for k in keys) for h in heads),
-                                    only_base, only_this, z, p, {d: tuple(v) for d, v in per_d.items()}))
+                                    only_base, only_this, z, p, {d: tuple(v) for d, v in per_d.items()}, paired_d))
     return rows
 
 
@@ -150,4 +162,13 @@ def format_comparison(rows: Sequence[GroupComparison]) -> str:
             paired = f"{r.only_base} / {r.only_this} | {r.z:+.1f} | {r.p_value:.3f}"
         lines.append(f"| {r.name} | {len(r.successes)} | {' / '.join(map(str, r.successes))} | "
                      f"{r.mean:.1f}{'' if r.std is None else f' ± {r.std:.1f}'} | {per_d} | {paired} |")
+    paired_rows = [r for r in rows[1:] if r.paired_per_d_max]
+    if paired_rows and len(d_values) > 1:
+        lines += ["", f"Paired with {base.name} per d_max (only it / only this, exact p):", "",
+                  "| results | " + " | ".join(f"d_max {d}" for d in d_values) + " |",
+                  "|" + "---|" * (1 + len(d_values))]
+        for r in paired_rows:
+            cells = " | ".join(f"{a} / {c}, p {pv:.3f}" for a, c, pv in
+                               (r.paired_per_d_max[d] for d in d_values))
+            lines.append(f"| {r.name} | {cells} |")
     return "\n".join(lines)

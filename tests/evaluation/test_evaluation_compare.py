@@ -82,3 +82,18 @@ def test_cli_json_and_exit_codes(tmp_path: Path) -> None:
     assert rows[1]["name"] == "new" and rows[1]["only_this"] == 6 and rows[1]["p_value"] == pytest.approx(2 / 64)
     bad = subprocess.run(cmd[:5] + [str(a)], capture_output=True, text=True, timeout=60)
     assert bad.returncode == 2 and "at least one" in bad.stderr
+
+
+def test_paired_counts_per_d_max_add_up_to_the_overall_pairing(tmp_path: Path) -> None:
+    base = _write(tmp_path / "base", [True, False, False, True], d_max=0)
+    _write(base, [True, True, False, False], d_max=10)
+    other = _write(tmp_path / "other", [True, True, True, False], d_max=0)  # only base 1, only other 2
+    _write(other, [False, True, False, False], d_max=10)  # only base 1, only other 0
+    rows = compare_groups([parse_group(str(base)), parse_group(str(other))])
+    assert rows[0].paired_per_d_max is None
+    assert rows[1].paired_per_d_max == {0: (1, 2, pytest.approx(mcnemar_exact_p(1, 2))),
+                                        10: (1, 0, pytest.approx(1.0))}
+    assert (rows[1].only_base, rows[1].only_this) == (2, 2)
+    table = format_comparison(rows)
+    assert "per d_max" in table and "| 1 / 2, p 1.000 | 1 / 0, p 1.000 |" in table
+    assert rows[1].to_dict()["paired_per_d_max"]["0"] == {"only_base": 1, "only_this": 2, "p_value": 1.0}
