@@ -128,17 +128,18 @@ def compare_groups(groups: Sequence[Group], method: str | None = None) -> list[G
         z = p = None
         paired_d: dict[int, tuple[int, int, float]] | None = None
         if heads is not base and len(heads) == len(base):
-            only_base = sum(b[k] and not h[k] for b, h in zip(base, heads) for k in keys)
-            only_this = sum(h[k] and not b[k] for b, h in zip(base, heads) for k in keys)
+            # discordant episodes per d_max (head i against base head i); the overall test sums them
+            discordant = {d_max: [0, 0] for d_max in per_d}
+            for k in keys:
+                for b, h in zip(base, heads):
+                    if b[k] != h[k]:
+                        discordant[k[_D_MAX]][h[k]] += 1
+            paired_d = {d: (a, c, mcnemar_exact_p(a, c)) for d, (a, c) in sorted(discordant.items())}
+            only_base = sum(a for a, _ in discordant.values())
+            only_this = sum(c for _, c in discordant.values())
             n = only_base + only_this
             z = (only_this - only_base) / math.sqrt(n) if n else 0.0
             p = mcnemar_exact_p(only_base, only_this)
-            paired_d = {}
-            for d_max in sorted(per_d):
-                ks = [k for k in keys if k[_D_MAX] == d_max]
-                a = sum(b[k] and not h[k] for b, h in zip(base, heads) for k in ks)
-                c = sum(h[k] and not b[k] for b, h in zip(base, heads) for k in ks)
-                paired_d[d_max] = (a, c, mcnemar_exact_p(a, c))
         rows.append(GroupComparison(group.name, len(keys), tuple(sum(h[k] for k in keys) for h in heads),
                                     only_base, only_this, z, p, {d: tuple(v) for d, v in per_d.items()}, paired_d))
     return rows
