@@ -86,10 +86,12 @@ def _register_compare(sub: argparse._SubParsersAction) -> None:
                                    "evaluation seeds and episodes, episode by episode: successes per head, "
                                    "mean ± std over a group's heads, and McNemar's test (z and exact p) against "
                                    "the first. A group NAME=DIR1,DIR2 is one recipe trained with several seeds; "
-                                   "two groups of equal size are paired head by head. Only the episodes every "
-                                   "head finished count.")
-    p.add_argument("results", nargs="+", metavar="DIR|NAME=DIR[,DIR...]",
-                   help="results dirs or groups; the first is the base")
+                                   "two groups of equal size are paired head by head. A head whose episodes "
+                                   "were swept in several runs (one per d_max or evaluation seed, say) is "
+                                   "DIR1+DIR2: merged, after checking they ran the same weights. Only the "
+                                   "episodes every head finished count.")
+    p.add_argument("results", nargs="+", metavar="HEAD|NAME=HEAD[,HEAD...]",
+                   help="heads or groups, a HEAD being a results dir or DIR+DIR...; the first is the base")
     p.add_argument("--method", default=None,
                    help="the method to compare when a results dir holds several (default: the only one)")
     p.add_argument("--json", action="store_true", help="print the comparison as JSON")

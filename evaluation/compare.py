@@ -4,7 +4,9 @@ Heads evaluated by `cloudedge eval sweep` with the same suites, d_max, evaluatio
 episodes saw the same initial states and delay streams, so they can be compared episode by
 episode: McNemar's test on the episodes only one of them solved.  One recipe trained with several
 seeds is a *group* of heads; two groups of equal size are paired head i with head i, every head's
-episodes pooled.  Only the episodes every compared head finished are counted."""
+episodes pooled.  One head's episodes may be spread over several sweeps (`DIR+DIR`, say one per
+d_max or evaluation seed); they are merged, and an episode two of them disagree on is an error.
+Only the episodes every compared head finished are counted."""
 
 from __future__ import annotations
 
@@ -25,10 +27,10 @@ _D_MAX = EPISODE_FIELDS.index("d_max")
 
 @dataclass(frozen=True)
 class Group:
-    """A named set of results dirs: one recipe's heads (one per training seed)."""
+    """A named set of heads (one recipe's training seeds), each head one or more results dirs."""
 
     name: str
-    dirs: tuple[Path, ...]
+    heads: tuple[tuple[Path, ...], ...]
 
 
 @dataclass(frozen=True)
@@ -66,16 +68,17 @@ class GroupComparison:
 
 
 def parse_group(text: str) -> Group:
-    """`DIR` (a group of one, named after it) or `NAME=DIR[,DIR...]`."""
+    """`HEAD` (a group of one, named after it) or `NAME=HEAD[,HEAD...]`; a HEAD is `DIR[+DIR...]`."""
     name, sep, rest = text.partition("=")
-    dirs = [d for d in (rest if sep else text).split(",") if d.strip()]
-    if not dirs or (sep and not name.strip()):
-        raise EvalConfigError(f"{text!r}: expected DIR or NAME=DIR[,DIR...]")
-    return Group(name.strip() if sep else text, tuple(Path(d.strip()) for d in dirs))
+    heads = [h for h in (rest if sep else text).split(",") if h.strip()]
+    parts = [h.split("+") for h in heads]
+    if not heads or (sep and not name.strip()) or any(not d.strip() for h in parts for d in h):
+        raise EvalConfigError(f"{text!r}: expected HEAD or NAME=HEAD[,HEAD...], a HEAD being DIR[+DIR...]")
+    return Group(name.strip() if sep else text, tuple(tuple(Path(d.strip()) for d in h) for h in parts))
 
 
-def load_outcomes(results_dir: Path, method: str | None = None) -> dict[EpisodeKey, bool]:
-    """Success per episode of one method in a results dir (the only method there, or `method`)."""
+def _method_records(results_dir: Path, method: str | None) -> list[dict[str, Any]]:
+    """The records of one method in a results dir (the only method there, or `method`)."""
     path = Path(results_dir) / RESULTS_FILE
     if not path.is_file():
         raise ResultsStoreError(f"{path}: no results file (run `cloudedge eval sweep --out {results_dir}`)")
@@ -87,14 +90,36 @@ def load_outcomes(results_dir: Path, method: str | None = None) -> dict[EpisodeK
         method = methods[0]
     elif method not in methods:
         raise EvalConfigError(f"--method {method!r} is not in {results_dir}; valid: {', '.join(methods)}")
-    out: dict[EpisodeKey, bool] = {}
-    for r in records:
-        if r["method"] != method:
-            continue
+    chosen = [r for r in records if r["method"] == method]
+    for r in chosen:
         if not isinstance(r.get("success"), bool):
             raise ResultsStoreError(f"{path}: a record of episode {r['episode']} has no boolean 'success'")
-        out[record_key(r, EPISODE_FIELDS)] = r["success"]
-    return out
+    return chosen
+
+
+def load_outcomes(results_dir: Path, method: str | None = None) -> dict[EpisodeKey, bool]:
+    """Success per episode of one method in a results dir (the only method there, or `method`)."""
+    return {record_key(r, EPISODE_FIELDS): r["success"] for r in _method_records(results_dir, method)}
+
+
+def load_head(dirs: Sequence[Path], method: str | None = None) -> dict[EpisodeKey, bool]:
+    """One head's episodes from the sweeps it was run in.  The sweeps must have run the same weights
+    (each record's `weights_sha`), and an episode two of them hold must have the same outcome."""
+    merged: dict[EpisodeKey, bool] = {}
+    shas: dict[str, Path] = {}
+    for d in dirs:
+        for r in _method_records(d, method):
+            if r.get("weights_sha") is not None:
+                shas.setdefault(r["weights_sha"], d)
+            key = record_key(r, EPISODE_FIELDS)
+            if merged.setdefault(key, r["success"]) != r["success"]:
+                episode = ", ".join(f"{f} {v}" for f, v in zip(EPISODE_FIELDS, key))
+                raise EvalConfigError(f"{' + '.join(map(str, dirs))}: the sweeps disagree on the episode "
+                                      f"({episode}); are they the same head?")
+    if len(shas) > 1:
+        raise EvalConfigError(f"{' + '.join(map(str, dirs))}: one head's sweeps ran different weights "
+                              f"({', '.join(f'{sha[:12]} in {d}' for sha, d in shas.items())})")
+    return merged
 
 
 def mcnemar_exact_p(only_a: int, only_b: int) -> float:
@@ -110,7 +135,7 @@ def compare_groups(groups: Sequence[Group], method: str | None = None) -> list[G
     """Every group against the first, on the episodes every head of every group finished."""
     if len(groups) < 2:
         raise EvalConfigError("compare needs a base and at least one other results dir or group")
-    outcomes = [[load_outcomes(d, method) for d in g.dirs] for g in groups]
+    outcomes = [[load_head(h, method) for h in g.heads] for g in groups]
     common = set.intersection(*(set(o) for heads in outcomes for o in heads))
     if not common:
         raise EvalConfigError("the results share no episode (same suites, tasks, d_max, seeds and episodes)")

@@ -60,7 +60,7 @@ def test_bad_inputs_name_the_problem(tmp_path: Path) -> None:
         compare_groups([parse_group(str(a)), parse_group(str(a))], method="vlash")
     with pytest.raises(ResultsStoreError, match="no results file"):
         compare_groups([parse_group(str(a)), parse_group(str(tmp_path / "missing"))], method="cloudedge")
-    with pytest.raises(EvalConfigError, match="NAME=DIR"):
+    with pytest.raises(EvalConfigError, match="NAME=HEAD"):
         parse_group("=x")
     with pytest.raises(EvalConfigError, match="a base and at least one"):
         compare_groups([parse_group(str(a))])
@@ -97,3 +97,31 @@ def test_paired_counts_per_d_max_add_up_to_the_overall_pairing(tmp_path: Path) -
     table = format_comparison(rows)
     assert "per d_max" in table and "| 1 / 2, p 1.000 | 1 / 0, p 1.000 |" in table
     assert rows[1].to_dict()["paired_per_d_max"]["0"] == {"only_base": 1, "only_this": 2, "p_value": 1.0}
+
+
+def _write_sha(d: Path, successes: list[bool], sha: str, d_max: int = 0) -> Path:
+    d.mkdir(parents=True, exist_ok=True)
+    with open(d / "results.jsonl", "a") as fh:
+        for e, ok in enumerate(successes):
+            fh.write(json.dumps({"method": "cloudedge", "suite": "goal", "task": "goal/t", "d_max": d_max,
+                                 "seed": 0, "episode": e, "success": ok, "weights_sha": sha}) + "\n")
+    return d
+
+
+def test_a_head_spread_over_sweeps_is_merged_and_checked(tmp_path: Path) -> None:
+    a0 = _write_sha(tmp_path / "a0", [True, False], "aaa", d_max=0)
+    a10 = _write_sha(tmp_path / "a10", [False, False], "aaa", d_max=10)
+    b0 = _write_sha(tmp_path / "b0", [True, True], "bbb", d_max=0)
+    b10 = _write_sha(tmp_path / "b10", [True, False], "bbb", d_max=10)
+    assert parse_group(f"A={a0}+{a10}").heads == ((a0, a10),)
+    rows = compare_groups([parse_group(f"A={a0}+{a10}"), parse_group(f"B={b0} + {b10}")])
+    assert rows[1].episodes == 4 and rows[0].successes == (1,) and rows[1].successes == (3,)
+    assert rows[1].per_d_max == {0: (2,), 10: (1,)} and (rows[1].only_base, rows[1].only_this) == (0, 2)
+    with pytest.raises(EvalConfigError, match="ran different weights.*aaa.*bbb"):
+        compare_groups([parse_group(f"{a0}+{b10}"), parse_group(str(b0))])
+    again = _write_sha(tmp_path / "again", [False, False], "aaa", d_max=0)  # episode 0 solved in a0, not here
+    with pytest.raises(EvalConfigError, match="disagree on the episode.*d_max 0.*episode 0"):
+        compare_groups([parse_group(f"{a0}+{again}"), parse_group(str(b0))])
+    for bad in ("A=x+", "A=+x", "x++y"):
+        with pytest.raises(EvalConfigError, match=r"DIR\[\+DIR"):
+            parse_group(bad)
