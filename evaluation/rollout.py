@@ -228,6 +228,34 @@ class FrameHistory:
                 del store[key]
 
 
+@dataclass
+class ReplanStats:
+    """How much each new chunk changed the plan: at a re-plan, its first action against the action
+    the chunk it replaces had planned for the same step (when that chunk still reached it).  Sums
+    over the re-plans of one episode, in the env's [-1, 1] action units; `gripper_flips` counts the
+    re-plans whose gripper command has the other sign (open against close) than the old plan's."""
+
+    n: int = 0
+    position: float = 0.0  # sum of the L2 change of the translation command (dims 0-2)
+    rotation: float = 0.0  # dims 3-5
+    gripper: float = 0.0  # sum of |change| of the gripper command (dim 6)
+    gripper_flips: int = 0
+
+    def add(self, planned: np.ndarray, new: np.ndarray) -> None:
+        delta = np.asarray(new, np.float64) - np.asarray(planned, np.float64)
+        self.n += 1
+        self.position += float(np.linalg.norm(delta[:3]))
+        self.rotation += float(np.linalg.norm(delta[3:6]))
+        self.gripper += abs(float(delta[6]))
+        self.gripper_flips += int((planned[6] >= 0) != (new[6] >= 0))
+
+    def summary(self) -> dict[str, Any]:
+        """Per re-plan means (None without a re-plan) and the flip count."""
+        mean = (lambda v: round(v / self.n, 5)) if self.n else (lambda v: None)
+        return {"n": self.n, "position": mean(self.position), "rotation": mean(self.rotation),
+                "gripper": mean(self.gripper), "gripper_flips": self.gripper_flips}
+
+
 @dataclass(eq=False)  # identity semantics: slots are compared with `is`, never by value
 class _Slot:
     job: EpisodeJob
@@ -243,6 +271,7 @@ class _Slot:
     queries: int = 0
     started: float = field(default_factory=time.monotonic)
     trace: list[dict[str, Any]] | None = None
+    replan: ReplanStats = field(default_factory=ReplanStats)
 
 
 # What mjv_updateScene reads of an MjData for this scene (geoms, cameras, lights, tendons, mocap
@@ -455,7 +484,8 @@ def run_episodes(runner: PolicyRunner, jobs: Iterable[EpisodeJob], pool: EnvPool
                    "model_version": runner.version, "weights_sha": runner.weights_sha,
                    "block_rows": runner.block_rows,  # absent in records made before fixed blocks existed
                    "host": this_host(torch.get_num_threads()),  # absent before the 11th session
-                   "grasp": s.env.grasp.summary()}  # evaluation.grasp; absent in records made before it
+                   "grasp": s.env.grasp.summary(),  # evaluation.grasp; absent in records made before it
+                   "replan": s.replan.summary()}  # absent in records made before the 17th session
             if s.trace is not None:  # frames as plain dicts of what was read: a trace outlives the env
                 frozen: dict[int, dict[str, np.ndarray]] = {}
                 originals = [q[key] for q in s.trace for key in ("frame", "frame_t")]  # ids stay unique
@@ -498,6 +528,8 @@ def _answer(runner: PolicyRunner, queries: list[tuple[_Slot, int, int]]) -> None
     proprio = [s.history.obs[s.t]["proprio"] for s, _, _ in queries]
     chunks = runner.act(h_batch, z, proprio)
     for i, (s, k, src) in enumerate(queries):
+        if s.chunk is not None and s.chunk_pos < len(s.chunk):
+            s.replan.add(s.chunk[s.chunk_pos], chunks[i][0])
         s.chunk, s.chunk_pos = chunks[i], 0
         s.ks.append(k)
         s.queries += 1
