@@ -1,7 +1,8 @@
 """How much the plan changes at each re-plan, per head and d_max, from sweep records (their `replan`
 field, evaluation/rollout.py `ReplanStats`): the mean over episodes of each episode's per-re-plan
-translation change and gripper change (action units), gripper flips per 100 re-plans, and the same
-split by successful and failed episodes.  A diagnostic, not a feature: it asks whether the heads
+translation change and gripper change (action units), the translation change relative to the new
+translation command's size (`command`), gripper flips per 100 re-plans, and the same split by
+successful and failed episodes.  A diagnostic, not a feature: it asks whether the heads
 re-plan more erratically with fresh features than with stale ones.
 
 Usage: .venv/bin/python bench/replan_change.py [--json] NAME=DIR[+DIR...] ...
@@ -32,7 +33,10 @@ def summarise(records: list[dict[str, Any]]) -> dict[int, dict[str, Any]]:
         for part, sel in (("all", rows), ("success", [r for r in rows if r["success"]]),
                           ("failure", [r for r in rows if not r["success"]])):
             n = sum(r["replan"]["n"] for r in sel)
+            scaled = [r["replan"]["position"] / r["replan"]["command"] for r in sel
+                      if r["replan"].get("command")]  # records of the seventeenth session's first sweeps lack it
             entry[part] = {"position": _mean([r["replan"]["position"] for r in sel]),
+                           "relative": _mean(scaled),
                            "gripper": _mean([r["replan"]["gripper"] for r in sel]),
                            "flips_per_100": 100.0 * sum(r["replan"]["gripper_flips"] for r in sel) / n if n else None}
         out[d_max] = entry
@@ -75,14 +79,14 @@ def main(argv: list[str]) -> int:
     if args.json:
         print(json.dumps(result, indent=2))
         return 0
-    print("| head | d_max | episodes | successes | translation change | gripper change | flips / 100 re-plans "
-          "| translation: success / failure | gripper: success / failure |")
-    print("|---|---|---|---|---|---|---|---|---|")
+    print("| head | d_max | episodes | successes | translation change | relative to the command | gripper change "
+          "| flips / 100 re-plans | translation: success / failure | gripper: success / failure |")
+    print("|---|---|---|---|---|---|---|---|---|---|")
     for name, res in result.items():
         for d_max, e in res["per_d_max"].items():
             a, s, f = e["all"], e["success"], e["failure"]
             print(f"| {name} | {d_max} | {e['episodes']} | {e['successes']} | {_fmt(a['position'])} | "
-                  f"{_fmt(a['gripper'])} | {_fmt(a['flips_per_100'], '.2f')} | {_fmt(s['position'])} / "
+                  f"{_fmt(a['relative'])} | {_fmt(a['gripper'])} | {_fmt(a['flips_per_100'], '.2f')} | {_fmt(s['position'])} / "
                   f"{_fmt(f['position'])} | {_fmt(s['gripper'])} / {_fmt(f['gripper'])} |")
         if res["skipped_without_replan"]:
             print(f"({name}: {res['skipped_without_replan']} records without `replan` skipped)")

@@ -240,11 +240,13 @@ class ReplanStats:
     rotation: float = 0.0  # dims 3-5
     gripper: float = 0.0  # sum of |change| of the gripper command (dim 6)
     gripper_flips: int = 0
+    command: float = 0.0  # sum of the L2 norm of the new translation command: the scale of `position`
 
     def add(self, planned: np.ndarray, new: np.ndarray) -> None:
         delta = np.asarray(new, np.float64) - np.asarray(planned, np.float64)
         self.n += 1
         self.position += float(np.linalg.norm(delta[:3]))
+        self.command += float(np.linalg.norm(np.asarray(new, np.float64)[:3]))
         self.rotation += float(np.linalg.norm(delta[3:6]))
         self.gripper += abs(float(delta[6]))
         self.gripper_flips += int((planned[6] >= 0) != (new[6] >= 0))
@@ -253,7 +255,8 @@ class ReplanStats:
         """Per re-plan means (None without a re-plan) and the flip count."""
         mean = (lambda v: round(v / self.n, 5)) if self.n else (lambda v: None)
         return {"n": self.n, "position": mean(self.position), "rotation": mean(self.rotation),
-                "gripper": mean(self.gripper), "gripper_flips": self.gripper_flips}
+                "gripper": mean(self.gripper), "gripper_flips": self.gripper_flips,
+                "command": mean(self.command)}
 
 
 @dataclass(eq=False)  # identity semantics: slots are compared with `is`, never by value

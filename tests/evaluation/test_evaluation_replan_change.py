@@ -23,7 +23,7 @@ def _bench():
 def _rec(d_max: int, ok: bool, n: int, pos: float, grip: float, flips: int) -> dict:
     return {"method": "cloudedge", "suite": "goal", "task": "goal/t", "d_max": d_max, "seed": 0, "episode": 0,
             "success": ok, "replan": {"n": n, "position": pos, "rotation": 0.0, "gripper": grip,
-                                      "gripper_flips": flips}}
+                                      "gripper_flips": flips, "command": None if pos is None else 2 * pos}}
 
 
 def test_summary_means_and_flip_rate() -> None:
@@ -33,6 +33,7 @@ def test_summary_means_and_flip_rate() -> None:
     assert out[0]["episodes"] == 2 and out[0]["successes"] == 1
     assert out[0]["all"]["position"] == pytest.approx(0.3) and out[0]["all"]["flips_per_100"] == pytest.approx(3.0)
     assert out[0]["success"]["gripper"] == pytest.approx(0.1) and out[0]["failure"]["position"] == pytest.approx(0.4)
+    assert out[0]["all"]["relative"] == pytest.approx(0.5)
     assert out[10]["episodes"] == 1 and out[10]["success"]["position"] is None
 
 
@@ -48,6 +49,6 @@ def test_cli_merges_dirs_and_skips_old_records(tmp_path: Path) -> None:
     res = json.loads(out.stdout)["head"]
     assert res["skipped_without_replan"] == 1 and set(res["per_d_max"]) == {"0", "10"}
     table = subprocess.run(cmd, capture_output=True, text=True, timeout=60).stdout
-    assert "| head | 0 | 1 | 1 | 0.500 | 0.200 | 10.00 | 0.500 / – |" in table and "1 records without" in table
+    assert "| head | 0 | 1 | 1 | 0.500 | 0.500 | 0.200 | 10.00 | 0.500 / – |" in table and "1 records without" in table
     bad = subprocess.run(cmd[:2] + [str(a)], capture_output=True, text=True, timeout=60)
     assert bad.returncode != 0 and "NAME=DIR" in bad.stderr

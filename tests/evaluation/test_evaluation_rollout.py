@@ -202,14 +202,15 @@ def test_replan_stats_compare_each_new_chunk_with_the_old_plan(tiny_checkpoints,
     recs = _trace(MethodSpec("m", str(tiny_checkpoints[name]), mode, exec_horizon=horizon), d_max=3, steps=9,
                   n_envs=1, episodes=1)
     trace = recs[0]["trace"]
-    pos, grip, flips = [], [], 0
+    pos, grip, flips, command = [], [], 0, []
     for old, new in zip(trace, trace[1:]):
         planned = old["chunk"][new["t"] - old["t"]]  # what the old chunk said for the new chunk's step
         pos.append(np.linalg.norm(new["chunk"][0][:3] - planned[:3]))
         grip.append(abs(new["chunk"][0][6] - planned[6]))
         flips += (planned[6] >= 0) != (new["chunk"][0][6] >= 0)
+        command.append(np.linalg.norm(new["chunk"][0][:3]))
     got = recs[0]["replan"]
     assert got["n"] == len(trace) - 1 == (8 if mode == "vision" else 2)
     assert got["position"] == pytest.approx(np.mean(pos), abs=1e-5) and got["position"] > 0
     assert got["gripper"] == pytest.approx(np.mean(grip), abs=1e-5) and got["gripper_flips"] == flips
-    assert got["rotation"] is not None
+    assert got["rotation"] is not None and got["command"] == pytest.approx(np.mean(command), abs=1e-5)
