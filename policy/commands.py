@@ -51,6 +51,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                    help="keep an exponential moving average of the trainable weights, decay D per step (e.g. "
                         "0.995: about the last 200 steps); the checkpoint in --out holds the average and "
                         "<out>/raw the last step's weights. 0 / absent: off (docs/training.md)")
+    p.add_argument("--ema-extra", default=None, metavar="D[,D...]",
+                   help="further decays averaged in the same run, each written as a checkpoint of its own to "
+                        "<out>/ema_<D> (needs --ema-decay): compares decays without training again")
     p.add_argument("--edge-keypoints", type=int, default=None, metavar="K",
                    help="stage 2: give the vision head a trainable keypoint pathway (a small conv net with a "
                         "spatial soft-argmax) on the raw current wrist image, K keypoints, trained end to end; "
@@ -149,6 +152,13 @@ def _train(args: argparse.Namespace) -> int:
                                    ("holdout_every", args.holdout_every), ("lambda_max", args.lambda_max),
                                    ("ema_decay", args.ema_decay))
                  if v is not None}
+    if args.ema_extra is not None:
+        try:
+            overrides["ema_extra_decays"] = tuple(float(d) for d in args.ema_extra.split(",") if d.strip())
+        except ValueError:
+            print(f"--ema-extra {args.ema_extra!r}: expected comma-separated decays in (0, 1), e.g. 0.99,0.999",
+                  file=sys.stderr)
+            return 2
     steps = args.steps or []
     if len(steps) not in (0, 1, len(names)):
         print(f"--steps: give one value or one per --config ({len(names)}), got {len(steps)}", file=sys.stderr)

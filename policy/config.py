@@ -168,6 +168,9 @@ class TrainConfig:
     # per-step decay of an exponential moving average of the trainable weights (policy.weight_average);
     # the checkpoint then holds the average and <out>/raw the last step's weights; 0 = off
     ema_decay: float = 0.0
+    # further averages kept in the same run (to compare decays without retraining), each written as a
+    # checkpoint of its own to <out>/ema_<decay>; needs ema_decay > 0
+    ema_extra_decays: tuple[float, ...] = ()
 
     def __post_init__(self) -> None:
         _check_choice("stage", self.stage, STAGES)
@@ -185,6 +188,14 @@ class TrainConfig:
         if not 0.0 <= self.ema_decay < 1.0:
             raise ConfigError(f"ema_decay={self.ema_decay} must lie in [0, 1) (0 = off; e.g. 0.995 averages "
                               f"over about the last 200 steps)")
+        for d in self.ema_extra_decays:
+            if isinstance(d, bool) or not isinstance(d, (int, float)) or not 0.0 < d < 1.0:
+                raise ConfigError(f"ema_extra_decays: {d!r} must lie in (0, 1)")
+        if self.ema_extra_decays and self.ema_decay == 0.0:
+            raise ConfigError("ema_extra_decays needs ema_decay > 0 (the checkpoint's own average)")
+        if len({*self.ema_extra_decays, self.ema_decay}) != len(self.ema_extra_decays) + 1:
+            raise ConfigError(f"ema_extra_decays={list(self.ema_extra_decays)}: each decay once, none equal to "
+                              f"ema_decay={self.ema_decay}")
         if (self.waypoint_weight > 0) != self.model.waypoint_aux:
             raise ConfigError(f"waypoint_weight={self.waypoint_weight} needs model.waypoint_aux="
                               f"{self.waypoint_weight > 0} (got {self.model.waypoint_aux}); --waypoint-weight sets both")

@@ -45,6 +45,11 @@ STATE_JSON = "train_state.json"
 RAW_SUBDIR = "raw"  # with ema_decay > 0: the last step's weights, a checkpoint of their own
 
 
+def extra_average_dir(out_dir: Path, decay: float) -> Path:
+    """Where the average of one of `ema_extra_decays` is written: <out>/ema_<decay>."""
+    return Path(out_dir) / f"ema_{decay:g}"
+
+
 def lambda_at(step: int, cfg: TrainConfig) -> float:
     """λ at optimiser step `step` (0-based): linear ramp 0 → λ_max over n_warmup, then λ_max."""
     if cfg.loss_paths == "fresh":
@@ -294,6 +299,7 @@ class Trainer:
         self.params = trainable_parameters(self.model, cfg.stage)
         self.opt = torch.optim.AdamW(self.params, lr=cfg.lr, weight_decay=cfg.weight_decay)
         self.ema = WeightAverage(self.params, cfg.ema_decay) if cfg.ema_decay > 0 else None
+        self.extra_emas = [WeightAverage(self.params, d) for d in cfg.ema_extra_decays]
         self.step = 0
         self.elapsed_s = 0.0
         self.recent: list[tuple[float, float, float]] = []  # (loss, L_fresh, L_stale) of recent steps
@@ -312,6 +318,8 @@ class Trainer:
                     tensors[f"opt.{i}.{k}"] = torch.as_tensor(st[k]).contiguous().clone()
         if self.ema is not None:
             tensors.update(self.ema.state_tensors("ema."))
+        for i, extra in enumerate(self.extra_emas):
+            tensors.update(extra.state_tensors(f"ema_extra{i}."))
         tensors["torch_rng"] = torch.get_rng_state()
         tmp = self.out_dir / (STATE_TENSORS + ".tmp")
         save_file(tensors, str(tmp))
@@ -343,12 +351,14 @@ class Trainer:
         for i, p in enumerate(self.params):
             if f"opt.{i}.exp_avg" in tensors:
                 self.opt.state[p] = {k: tensors[f"opt.{i}.{k}"] for k in ("step", "exp_avg", "exp_avg_sq")}
-        if self.ema is not None:
-            try:
-                self.ema.load_state_tensors(tensors, "ema.")
-            except (KeyError, ValueError) as exc:
-                raise CheckpointError(f"--resume: the weight average in {self.out_dir / STATE_TENSORS} does not "
-                                      f"match this run ({exc})") from exc
+        averages = [(self.ema, "ema.")] if self.ema is not None else []
+        averages += [(x, f"ema_extra{i}.") for i, x in enumerate(self.extra_emas)]
+        try:
+            for avg, prefix in averages:
+                avg.load_state_tensors(tensors, prefix)
+        except (KeyError, ValueError) as exc:
+            raise CheckpointError(f"--resume: the weight average in {self.out_dir / STATE_TENSORS} does not "
+                                  f"match this run ({exc})") from exc
         torch.set_rng_state(tensors["torch_rng"])
         self.rng.bit_generator.state = state["rng"]
         self.step = int(state["step"])
@@ -382,6 +392,8 @@ class Trainer:
         self.opt.step()
         if self.ema is not None:
             self.ema.update()
+        for extra in self.extra_emas:
+            extra.update()
         self.step += 1
         self.recent.append((float(loss.detach()), l_f, l_s))
         del self.recent[:-100]
@@ -432,6 +444,11 @@ class Trainer:
         raw = {**summary, "summary": {**summary["summary"], "weights": "last step"}}
         save_checkpoint(self.out_dir / RAW_SUBDIR, self.model, raw)
         summary["summary"].update(weights="ema", ema_updates=self.ema.updates)
+        for extra in self.extra_emas:
+            with extra.swapped_in():
+                save_checkpoint(extra_average_dir(self.out_dir, extra.decay), self.model,
+                                {**summary, "summary": {**summary["summary"], "weights": f"ema {extra.decay:g}",
+                                                        "ema_updates": extra.updates}})
         with self.ema.swapped_in():
             save_checkpoint(self.out_dir, self.model, summary)
         logger.info("%s: weight average in %s, last step's weights in %s", self.cfg.name, self.out_dir,

@@ -413,3 +413,52 @@ def test_ema_decay_is_validated(tmp_path, capsys) -> None:
         dataclasses.replace(preset("cloudedge"), ema_decay=1.0)
     assert "ema_decay=-0.5 must lie in [0, 1)" in _train_cli_error(tmp_path, capsys, "--config", "cloudedge",
                                                                    "--ema-decay", "-0.5")
+
+
+def test_extra_averages_are_written_beside_the_checkpoint_and_resume(data, stage1, tmp_path) -> None:
+    from policy.training import extra_average_dir
+    from policy.weight_average import WeightAverage
+
+    cfg3 = dataclasses.replace(preset("cloudedge"), steps=3, ema_decay=0.5, ema_extra_decays=(0.9, 0.25), **STEPS)
+    straight = Trainer(cfg3, data, tmp_path / "b", init_from=stage1)
+    shadows = {d: WeightAverage(straight.params, d) for d in (0.5, 0.9, 0.25)}
+    for _ in range(3):
+        straight.train_step()
+        for s in shadows.values():
+            s.update()
+    b = tmp_path / "b2"
+    Trainer(cfg3, data, b, init_from=stage1).run(progress=False)
+    names = {id(p): n for n, p in straight.model.named_parameters()}
+    for decay, out in ((0.5, b), (0.9, extra_average_dir(b, 0.9)), (0.25, b / "ema_0.25")):
+        model, meta = load_checkpoint(out)
+        assert meta["summary"]["weights"] == ("ema" if out == b else f"ema {decay:g}")
+        sd = model.state_dict()
+        for p, a in zip(straight.params, shadows[decay].averages()):
+            torch.testing.assert_close(sd[names[id(p)]], a, msg=f"{decay}:{names[id(p)]}")
+    # 2 steps, then resumed to 3: every average as in the straight run
+    Trainer(dataclasses.replace(cfg3, steps=2), data, tmp_path / "a", init_from=stage1).run(progress=False)
+    resumed = Trainer(cfg3, data, tmp_path / "a", init_from=stage1)
+    resumed.load_state()
+    assert [x.updates for x in resumed.extra_emas] == [2, 2]
+    resumed.run(progress=False)
+    for sub in ("ema_0.9", "ema_0.25"):
+        x = load_file(str(tmp_path / "a" / sub / "model.safetensors"))
+        y = load_file(str(b / sub / "model.safetensors"))
+        for k in x:
+            torch.testing.assert_close(x[k], y[k], atol=0, rtol=0, msg=f"{sub}:{k}")
+    with pytest.raises(CheckpointMismatchError, match="ema_extra_decays"):
+        Trainer(dataclasses.replace(cfg3, ema_extra_decays=(0.9,)), data, tmp_path / "a", init_from=stage1).load_state()
+
+
+def test_extra_averages_are_validated(tmp_path, capsys) -> None:
+    base = preset("cloudedge")
+    with pytest.raises(ConfigError, match="needs ema_decay > 0"):
+        dataclasses.replace(base, ema_extra_decays=(0.9,))
+    with pytest.raises(ConfigError, match=r"ema_extra_decays: 1.0 must lie in \(0, 1\)"):
+        dataclasses.replace(base, ema_decay=0.5, ema_extra_decays=(1.0,))
+    with pytest.raises(ConfigError, match="each decay once"):
+        dataclasses.replace(base, ema_decay=0.5, ema_extra_decays=(0.9, 0.5))
+    err = _train_cli_error(tmp_path, capsys, "--config", "cloudedge", "--ema-decay", "0.995", "--ema-extra", "0.99,x")
+    assert "--ema-extra '0.99,x'" in err and "e.g. 0.99,0.999" in err
+    err = _train_cli_error(tmp_path, capsys, "--config", "cloudedge", "--ema-extra", "0.99")
+    assert "needs ema_decay > 0" in err
