@@ -31,6 +31,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 
 def _register_sweep(sub: argparse._SubParsersAction) -> None:
+    from evaluation.methods import DEFAULT_ENSEMBLE_DECAY
     from evaluation.presets import PRESETS
 
     p = sub.add_parser(
@@ -51,6 +52,10 @@ def _register_sweep(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--ckpt", action="append", default=[], metavar="METHOD=DIR",
                    help="checkpoint dir for one method (repeatable), e.g. vlash=runs/eval/vlash")
     p.add_argument("--skip-missing", action="store_true", help="drop methods whose checkpoint dir is missing")
+    p.add_argument("--ensemble-decay", type=float, default=None, metavar="M",
+                   help="the cloudedge_ensemble method's temporal-ensembling decay in [0, 1]: a chunk predicted "
+                        f"`age` steps ago weighs M**age in the executed action (default {DEFAULT_ENSEMBLE_DECAY:g}; "
+                        "docs/results.md)")
     p.add_argument("--max-steps", type=int, default=None, help="cap episode length (smoke runs)")
     p.add_argument("--workers", type=int, default=2, help="rollout processes (0 = in this process; default 2)")
     p.add_argument("--envs-per-worker", type=int, default=6, help="episodes stepped together per worker (default 6)")
@@ -142,7 +147,13 @@ def _sweep(args: argparse.Namespace) -> int:
             seeds = tuple(_csv(args.seeds, int) or pre.cloudedge_seeds)
         except ValueError:
             raise _cli_error(f"--seeds {args.seeds!r}: expected comma-separated integers") from None
-        methods = resolve_methods(_csv(args.methods) or list(pre.methods), args.ckpt_root, overrides, seeds)
+        from evaluation.methods import DEFAULT_ENSEMBLE_DECAY
+
+        names = _csv(args.methods) or list(pre.methods)
+        if args.ensemble_decay is not None and "cloudedge_ensemble" not in names:
+            raise _cli_error("--ensemble-decay sets the cloudedge_ensemble method's decay; add it to --methods")
+        decay = DEFAULT_ENSEMBLE_DECAY if args.ensemble_decay is None else args.ensemble_decay
+        methods = resolve_methods(names, args.ckpt_root, overrides, seeds, decay)
         d_max = parse_d_max(args.d_max) if args.d_max else pre.d_max
         missing = [m for m in methods if not (Path(m.checkpoint) / "config.json").is_file()]
         if missing and not args.skip_missing:

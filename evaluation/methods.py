@@ -8,6 +8,9 @@
 `backbone_proprio`: "frame" feeds the backbone the proprio of the delayed frame (what a cloud
 receiving o_{t−k} would see); "current" feeds the proprio at execution time (VLASH's
 future-state-aware input; our state is known exactly at the edge, so "rolled forward" = current).
+`ensemble_decay` M: temporal ensembling (ACT's, by age): the executed action is the weighted mean,
+over every chunk still covering this step, of what it planned for this step, a chunk predicted
+`age` steps ago weighing M**age; 0 = the newest chunk alone (no ensembling), 1 = a plain mean.
 """
 
 from __future__ import annotations
@@ -19,6 +22,7 @@ from evaluation.errors import EvalConfigError
 
 MODES: tuple[str, ...] = ("vision", "chunk")
 PROPRIO_SOURCES: tuple[str, ...] = ("frame", "current")
+DEFAULT_ENSEMBLE_DECAY = 0.5  # the cloudedge_ensemble method's M unless --ensemble-decay says otherwise
 
 
 @dataclass(frozen=True)
@@ -32,6 +36,7 @@ class MethodSpec:
     backbone_proprio: str = "frame"  # "frame": proprio of o_{t-k}; "current": proprio at execution time
     seeds: tuple[int, ...] = (0,)  # evaluation seeds (env initial states and delay streams)
     label: str = ""  # display name (default: name)
+    ensemble_decay: float = 0.0  # temporal ensembling weight per step of age, in [0, 1]; 0 = off
 
     def __post_init__(self) -> None:
         if not self.name or any(c in self.name for c in " ,="):
@@ -45,6 +50,9 @@ class MethodSpec:
             raise EvalConfigError(f"method {self.name}: exec_horizon={self.exec_horizon} must be >= 1")
         if self.mode == "vision" and self.exec_horizon != 1:
             raise EvalConfigError(f"method {self.name}: mode 'vision' executes one action per step (exec_horizon=1)")
+        if isinstance(self.ensemble_decay, bool) or not 0.0 <= self.ensemble_decay <= 1.0:
+            raise EvalConfigError(f"method {self.name}: ensemble_decay={self.ensemble_decay!r} must lie in [0, 1] "
+                                  f"(0 = the newest chunk alone)")
         if not self.seeds or any(s < 0 for s in self.seeds):
             raise EvalConfigError(f"method {self.name}: seeds={self.seeds!r} must be a non-empty tuple of ints >= 0")
 
@@ -74,12 +82,15 @@ ABLATIONS: tuple[tuple[str, str], ...] = (  # (name, Table 2a row label)
 )
 
 
-def _builtin(ckpt_root: str, overrides: dict[str, str], ce_seeds: tuple[int, ...]) -> dict[str, MethodSpec]:
+def _builtin(ckpt_root: str, overrides: dict[str, str], ce_seeds: tuple[int, ...],
+             ensemble_decay: float = DEFAULT_ENSEMBLE_DECAY) -> dict[str, MethodSpec]:
     def ck(name: str, default: str) -> str:
         return overrides.get(name, f"{ckpt_root}/{default}")
 
     specs = [
         MethodSpec("cloudedge", ck("cloudedge", "cloudedge"), "vision", seeds=ce_seeds, label="CloudEdge"),
+        MethodSpec("cloudedge_ensemble", ck("cloudedge_ensemble", "cloudedge"), "vision", seeds=ce_seeds,
+                   ensemble_decay=ensemble_decay, label=f"CloudEdge + temporal ensemble ({ensemble_decay:g})"),
         MethodSpec("single_path", ck("single_path", "single_path"), "chunk", exec_horizon=8,
                    label="Single-path (chunk 8)"),
         MethodSpec("single_path_replan", ck("single_path_replan", "single_path"), "chunk", exec_horizon=1,
@@ -94,9 +105,11 @@ def _builtin(ckpt_root: str, overrides: dict[str, str], ce_seeds: tuple[int, ...
 
 
 def resolve_methods(names: list[str], ckpt_root: str = "checkpoints", overrides: dict[str, str] | None = None,
-                    cloudedge_seeds: tuple[int, ...] = (0, 1, 2)) -> list[MethodSpec]:
-    """Built-in method specs by name (checkpoint paths overridable per name)."""
-    table = _builtin(ckpt_root, overrides or {}, cloudedge_seeds)
+                    cloudedge_seeds: tuple[int, ...] = (0, 1, 2),
+                    ensemble_decay: float = DEFAULT_ENSEMBLE_DECAY) -> list[MethodSpec]:
+    """Built-in method specs by name (checkpoint paths overridable per name; `ensemble_decay` is
+    cloudedge_ensemble's)."""
+    table = _builtin(ckpt_root, overrides or {}, cloudedge_seeds, ensemble_decay)
     out = []
     for n in names:
         if n not in table:

@@ -22,9 +22,10 @@ logger = logging.getLogger(__name__)
 
 TABLE1_D_MAX: tuple[int, ...] = (0, 10, 20, 40)
 SUITE_ORDER: tuple[str, ...] = ("spatial", "object", "goal", "long", "pilot")
-METHOD_ORDER: tuple[str, ...] = ("single_path", "single_path_replan", "vlash", "cloudedge")
+METHOD_ORDER: tuple[str, ...] = ("single_path", "single_path_replan", "vlash", "cloudedge", "cloudedge_ensemble")
 LABELS: dict[str, str] = {"cloudedge": "CloudEdge", "single_path": "Single-path (chunk 8)",
                           "single_path_replan": "Single-path (re-plan)", "vlash": "VLASH-like",
+                          "cloudedge_ensemble": "CloudEdge + temporal ensemble",
                           **{n: lab for n, lab in ABLATIONS if n != "cloudedge"}}
 
 

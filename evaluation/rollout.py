@@ -275,6 +275,22 @@ class _Slot:
     started: float = field(default_factory=time.monotonic)
     trace: list[dict[str, Any]] | None = None
     replan: ReplanStats = field(default_factory=ReplanStats)
+    past: list[tuple[int, np.ndarray]] = field(default_factory=list)  # temporal ensembling: (t predicted, chunk)
+
+
+def ensemble_action(past: Sequence[tuple[int, np.ndarray]], t: int, decay: float) -> np.ndarray:
+    """Temporal ensembling: the mean of what every chunk still covering step t planned for it, a chunk
+    predicted `age` = t - t_pred steps ago weighing decay**age (0**0 = 1: decay 0 is the newest alone)."""
+    rows, weights = [], []
+    for t_pred, chunk in past:
+        age = t - t_pred
+        if 0 <= age < len(chunk):
+            rows.append(chunk[age])
+            weights.append(decay ** age)
+    if not rows:
+        raise ValueError(f"no chunk covers step {t}")
+    w = np.asarray(weights, np.float64)
+    return (np.asarray(rows, np.float64) * w[:, None]).sum(0).astype(np.float32) / np.float32(w.sum())
 
 
 # What mjv_updateScene reads of an MjData for this scene (geoms, cameras, lights, tendons, mocap
@@ -434,7 +450,8 @@ def run_episodes(runner: PolicyRunner, jobs: Iterable[EpisodeJob], pool: EnvPool
                  max_steps: int | None = None, trace: bool = False) -> Iterator[dict[str, Any]]:
     """Roll out `jobs` with `runner`, n_envs at a time; yields one record per finished episode.
     `max_steps` caps every episode below its task's limit (tests, smoke runs).  With `trace`, each
-    record carries per-query steps {t, k, src, h, z, proprio, action, frame} for verification."""
+    record carries per-query steps {t, k, src, h, z, proprio, chunk, action (executed), frame, frame_t}
+    for verification."""
     spec = runner.spec
     pending = iter(jobs)
     slots: list[_Slot] = []
@@ -470,7 +487,10 @@ def run_episodes(runner: PolicyRunner, jobs: Iterable[EpisodeJob], pool: EnvPool
         finished: list[tuple[_Slot, dict[str, Any]]] = []
         for s in slots:
             assert s.chunk is not None
-            action = s.chunk[s.chunk_pos]
+            action = (ensemble_action(s.past, s.t, spec.ensemble_decay) if spec.ensemble_decay > 0
+                      else s.chunk[s.chunk_pos])
+            if s.trace and s.trace[-1]["t"] == s.t:
+                s.trace[-1]["action"] = action  # what was executed at this query's step
             s.chunk_pos += 1
             obs, _, terminated, truncated, info = s.env.step(action)
             s.t += 1
@@ -488,7 +508,8 @@ def run_episodes(runner: PolicyRunner, jobs: Iterable[EpisodeJob], pool: EnvPool
                    "block_rows": runner.block_rows,  # absent in records made before fixed blocks existed
                    "host": this_host(torch.get_num_threads()),  # absent before the 11th session
                    "grasp": s.env.grasp.summary(),  # evaluation.grasp; absent in records made before it
-                   "replan": s.replan.summary()}  # absent in records made before the 17th session
+                   "replan": s.replan.summary(),  # absent in records made before the 17th session
+                   "ensemble_decay": spec.ensemble_decay}  # ditto (absent = 0, no ensembling)
             if s.trace is not None:  # frames as plain dicts of what was read: a trace outlives the env
                 frozen: dict[int, dict[str, np.ndarray]] = {}
                 originals = [q[key] for q in s.trace for key in ("frame", "frame_t")]  # ids stay unique
@@ -534,6 +555,8 @@ def _answer(runner: PolicyRunner, queries: list[tuple[_Slot, int, int]]) -> None
         if s.chunk is not None and s.chunk_pos < len(s.chunk):
             s.replan.add(s.chunk[s.chunk_pos], chunks[i][0])
         s.chunk, s.chunk_pos = chunks[i], 0
+        if spec.ensemble_decay > 0:  # keep the chunks that still cover a later step
+            s.past = [(tp, c) for tp, c in s.past if s.t - tp < len(c)] + [(s.t, chunks[i])]
         s.ks.append(k)
         s.queries += 1
         if s.trace is not None:

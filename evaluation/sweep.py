@@ -170,7 +170,8 @@ def other_hosts(records: Iterable[dict[str, Any]], here: str) -> dict[str, int]:
 
 
 def _check_versions(cfg: SweepConfig, store: ResultsStore) -> None:
-    """Refuse to resume into results made by other weights of the same method name."""
+    """Refuse to resume into results made by other weights (or another temporal-ensembling decay)
+    of the same method name."""
     from evaluation.rollout import weights_sha
 
     for m in cfg.methods:
@@ -181,6 +182,10 @@ def _check_versions(cfg: SweepConfig, store: ResultsStore) -> None:
         if have != {now}:
             raise ResultsStoreError(f"{store.path}: method {m.name} has results from weights {sorted(map(str, have))}, "
                                     f"its checkpoint {m.checkpoint} is now {now}; use another --out")
+        decays = {float(r.get("ensemble_decay", 0.0)) for r in store.records.values() if r["method"] == m.name}
+        if decays != {m.ensemble_decay}:
+            raise ResultsStoreError(f"{store.path}: method {m.name} has results with ensemble_decay "
+                                    f"{sorted(decays)}, this sweep uses {m.ensemble_decay}; use another --out")
 
 
 def _run_inline(groups: list[tuple[MethodSpec, list[EpisodeJob]]], cfg: SweepConfig,

@@ -214,3 +214,35 @@ def test_replan_stats_compare_each_new_chunk_with_the_old_plan(tiny_checkpoints,
     assert got["position"] == pytest.approx(np.mean(pos), abs=1e-5) and got["position"] > 0
     assert got["gripper"] == pytest.approx(np.mean(grip), abs=1e-5) and got["gripper_flips"] == flips
     assert got["rotation"] is not None and got["command"] == pytest.approx(np.mean(command), abs=1e-5)
+
+
+def test_ensemble_action_weighs_chunks_by_age() -> None:
+    from evaluation.rollout import ensemble_action
+
+    c0 = np.arange(4 * 7, dtype=np.float32).reshape(4, 7)  # predicted at t = 0
+    c2 = -np.ones((4, 7), np.float32)  # predicted at t = 2
+    np.testing.assert_allclose(ensemble_action([(0, c0), (2, c2)], 3, 0.5), (0.125 * c0[3] + 0.5 * c2[1]) / 0.625,
+                               rtol=1e-6)
+    np.testing.assert_allclose(ensemble_action([(0, c0), (2, c2)], 4, 0.5), c2[2])  # c0 no longer covers t = 4
+    np.testing.assert_allclose(ensemble_action([(0, c0), (2, c2)], 2, 1.0), (c0[2] + c2[0]) / 2)
+    np.testing.assert_allclose(ensemble_action([(0, c0), (2, c2)], 2, 0.0), c2[0])  # 0**0 = 1: the newest alone
+    with pytest.raises(ValueError, match="no chunk covers step 9"):
+        ensemble_action([(0, c0)], 9, 0.5)
+
+
+def test_the_sweep_executes_the_temporal_ensemble(tiny_checkpoints) -> None:
+    from evaluation.rollout import ensemble_action
+
+    spec = MethodSpec("ens", str(tiny_checkpoints["cloudedge"]), "vision", ensemble_decay=0.7)
+    rec = _trace(spec, d_max=2, steps=8, n_envs=1, episodes=1)[0]
+    assert rec["ensemble_decay"] == 0.7
+    trace = rec["trace"]
+    for i, q in enumerate(trace):
+        expect = ensemble_action([(p["t"], p["chunk"]) for p in trace[:i + 1]], q["t"], 0.7)
+        np.testing.assert_allclose(q["action"], expect, rtol=1e-6, atol=1e-7)
+    assert not np.allclose(trace[-1]["action"], trace[-1]["chunk"][0])  # it is not the newest chunk alone
+    plain = _trace(MethodSpec("p", str(tiny_checkpoints["cloudedge"]), "vision"), d_max=2, steps=3, n_envs=1,
+                   episodes=1)[0]
+    assert all(np.array_equal(q["action"], q["chunk"][0]) for q in plain["trace"]) and plain["ensemble_decay"] == 0.0
+    with pytest.raises(EvalConfigError, match=r"ensemble_decay=1.5 must lie in \[0, 1\]"):
+        MethodSpec("x", "ck", "vision", ensemble_decay=1.5)

@@ -78,7 +78,9 @@ def test_worker_processes_and_cli(tiny_checkpoints, tmp_path) -> None:
 def test_cli_rejects_bad_input_naming_the_field(tmp_path) -> None:
     base = [sys.executable, "-m", "cloudedge", "eval", "sweep", "--out", str(tmp_path)]
     for extra, needle in ((["--methods", "nope"], "valid:"), (["--d-max", "0,x"], "--d-max"),
-                          (["--preset", "huge"], "valid:"), (["--ckpt-root", str(tmp_path)], "checkpoint missing")):
+                          (["--preset", "huge"], "valid:"), (["--ckpt-root", str(tmp_path)], "checkpoint missing"),
+                          (["--ensemble-decay", "0.5"], "add it to --methods"),
+                          (["--methods", "cloudedge_ensemble", "--ensemble-decay", "2"], "ensemble_decay=2.0 must lie")):
         res = subprocess.run(base + extra, capture_output=True, text=True, timeout=60)
         assert res.returncode == 2 and needle in res.stderr, (extra, res.stderr)
 
@@ -110,3 +112,17 @@ def test_resume_names_stored_records_from_other_hosts(monkeypatch) -> None:
     assert other_hosts(recs, here) == {"Intel Xeon (AVX512, 1 torch thread)": 2,
                                        host_label(dict(mine, torch_threads=2)): 1}
     assert other_hosts(recs[:1] + recs[-1:], here) == {}  # records without a host say nothing
+
+
+def test_resume_refuses_results_with_another_ensemble_decay(tiny_checkpoints, tmp_path) -> None:
+    import dataclasses
+
+    from evaluation.errors import ResultsStoreError
+
+    ens = MethodSpec("cloudedge_ensemble", str(tiny_checkpoints["cloudedge"]), "vision", ensemble_decay=0.5)
+    cfg = dataclasses.replace(_cfg(tiny_checkpoints, workers=0), methods=(ens,), d_max=(0,))
+    run_sweep(cfg, tmp_path, progress=False)
+    assert {r["ensemble_decay"] for r in read_records(tmp_path / RESULTS_FILE)} == {0.5}
+    other = dataclasses.replace(cfg, methods=(dataclasses.replace(ens, ensemble_decay=0.8),), d_max=(0, 5))
+    with pytest.raises(ResultsStoreError, match=r"ensemble_decay \[0.5\], this sweep uses 0.8"):
+        run_sweep(other, tmp_path, progress=False)
