@@ -6,7 +6,7 @@ successful and failed episodes.  A diagnostic, not a feature: it asks whether th
 re-plan more erratically with fresh features than with stale ones.
 
 Usage: .venv/bin/python bench/replan_change.py [--json] NAME=DIR[+DIR...] ...
-Records made before the seventeenth session have no `replan` and are skipped (counted).
+Records made before the sixteenth session have no `replan` and are skipped (counted).
 """
 
 from __future__ import annotations
@@ -34,7 +34,7 @@ def summarise(records: list[dict[str, Any]]) -> dict[int, dict[str, Any]]:
                           ("failure", [r for r in rows if not r["success"]])):
             n = sum(r["replan"]["n"] for r in sel)
             scaled = [r["replan"]["position"] / r["replan"]["command"] for r in sel
-                      if r["replan"].get("command")]  # records of the seventeenth session's first sweeps lack it
+                      if r["replan"].get("command")]  # records of the sixteenth session's first sweeps lack it
             entry[part] = {"position": _mean([r["replan"]["position"] for r in sel]),
                            "relative": _mean(scaled),
                            "gripper": _mean([r["replan"]["gripper"] for r in sel]),

@@ -508,7 +508,7 @@ def run_episodes(runner: PolicyRunner, jobs: Iterable[EpisodeJob], pool: EnvPool
                    "block_rows": runner.block_rows,  # absent in records made before fixed blocks existed
                    "host": this_host(torch.get_num_threads()),  # absent before the 11th session
                    "grasp": s.env.grasp.summary(),  # evaluation.grasp; absent in records made before it
-                   "replan": s.replan.summary(),  # absent in records made before the 17th session
+                   "replan": s.replan.summary(),  # absent in records made before the 16th session
                    "ensemble_decay": spec.ensemble_decay}  # ditto (absent = 0, no ensembling)
             if s.trace is not None:  # frames as plain dicts of what was read: a trace outlives the env
                 frozen: dict[int, dict[str, np.ndarray]] = {}
