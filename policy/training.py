@@ -47,7 +47,7 @@ RAW_SUBDIR = "raw"  # with ema_decay > 0: the last step's weights, a checkpoint 
 
 def extra_average_dir(out_dir: Path, decay: float) -> Path:
     """Where the average of one of `ema_extra_decays` is written: <out>/ema_<decay>."""
-    return Path(out_dir) / f"ema_{decay:g}"
+    return Path(out_dir) / f"ema_{decay!r}"  # repr: exact, so two decays never share a dir
 
 
 def lambda_at(step: int, cfg: TrainConfig) -> float:
