@@ -44,23 +44,21 @@ def summarise(records: list[dict[str, Any]]) -> dict[int, dict[str, Any]]:
 
 
 def _load(spec: str) -> tuple[str, list[dict[str, Any]], int]:
-    name, sep, rest = spec.partition("=")
-    if not sep or not name or not rest:
-        raise SystemExit(f"error: {spec!r}: expected NAME=DIR[+DIR...]")
-    records, skipped = [], 0
-    for d in rest.split("+"):
-        path = Path(d) / "results.jsonl"
-        if not path.is_file():
-            raise SystemExit(f"error: {path}: no results file")
-        for line in path.read_text().splitlines():
-            if not line.strip():
-                continue
-            r = json.loads(line)
-            if "replan" in r:
-                records.append(r)
-            else:
-                skipped += 1
-    return name, records, skipped
+    """One head's records (NAME=DIR[+DIR...], parsed as `eval compare` parses a head) and how many
+    of them predate `replan`."""
+    from evaluation.compare import parse_group
+    from evaluation.errors import EvaluationError
+    from evaluation.store import RESULTS_FILE, read_records
+
+    try:
+        group = parse_group(spec)
+        if "=" not in spec or len(group.heads) != 1:
+            raise EvaluationError(f"{spec!r}: expected NAME=DIR[+DIR...], one head")
+        records = [r for d in group.heads[0] for r in read_records(Path(d) / RESULTS_FILE)]
+    except (EvaluationError, OSError) as exc:
+        raise SystemExit(f"error: {exc}") from None
+    with_replan = [r for r in records if "replan" in r]
+    return group.name, with_replan, len(records) - len(with_replan)
 
 
 def _fmt(v: float | None, spec: str = ".3f") -> str:

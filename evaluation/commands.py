@@ -130,7 +130,7 @@ def _sweep(args: argparse.Namespace) -> int:
 
     from evaluation.delay import parse_d_max
     from evaluation.errors import EvaluationError
-    from evaluation.methods import resolve_methods
+    from evaluation.methods import DEFAULT_ENSEMBLE_DECAY, resolve_methods
     from evaluation.presets import get_preset
     from evaluation.sweep import SweepConfig, run_sweep
 
@@ -147,8 +147,6 @@ def _sweep(args: argparse.Namespace) -> int:
             seeds = tuple(_csv(args.seeds, int) or pre.cloudedge_seeds)
         except ValueError:
             raise _cli_error(f"--seeds {args.seeds!r}: expected comma-separated integers") from None
-        from evaluation.methods import DEFAULT_ENSEMBLE_DECAY
-
         names = _csv(args.methods) or list(pre.methods)
         if args.ensemble_decay is not None and "cloudedge_ensemble" not in names:
             raise _cli_error("--ensemble-decay sets the cloudedge_ensemble method's decay; add it to --methods")

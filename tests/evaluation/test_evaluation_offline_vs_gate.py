@@ -2,21 +2,17 @@
 
 from __future__ import annotations
 
-import importlib.util
 import json
 from pathlib import Path
 
 import numpy as np
 import pytest
 
-ROOT = Path(__file__).resolve().parents[2]
+from bench_support import load_bench
 
 
 def _bench():
-    spec = importlib.util.spec_from_file_location("offline_vs_gate", ROOT / "bench" / "offline_vs_gate.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    return load_bench("offline_vs_gate")
 
 
 def _gate(d: Path, successes: int, episodes: int = 6) -> Path:

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import importlib.util
 import json
 import subprocess
 import sys
@@ -10,14 +9,13 @@ from pathlib import Path
 
 import pytest
 
+from bench_support import load_bench
+
 ROOT = Path(__file__).resolve().parents[2]
 
 
 def _bench():
-    spec = importlib.util.spec_from_file_location("replan_change", ROOT / "bench" / "replan_change.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    return load_bench("replan_change")
 
 
 def _rec(d_max: int, ok: bool, n: int, pos: float, grip: float, flips: int) -> dict:
@@ -39,7 +37,9 @@ def test_summary_means_and_flip_rate() -> None:
 
 def test_cli_merges_dirs_and_skips_old_records(tmp_path: Path) -> None:
     a, b = tmp_path / "a", tmp_path / "b"
-    for d, recs in ((a, [_rec(0, True, 10, 0.5, 0.2, 1), {"d_max": 0, "success": False}]),
+    old = {k: v for k, v in _rec(0, False, 1, 0.1, 0.1, 0).items() if k != "replan"}
+    old["episode"] = 1  # a record from before `replan` existed
+    for d, recs in ((a, [_rec(0, True, 10, 0.5, 0.2, 1), old]),
                     (b, [_rec(10, False, 10, 0.1, 0.4, 0)])):
         d.mkdir()
         (d / "results.jsonl").write_text("".join(json.dumps(r) + "\n" for r in recs))

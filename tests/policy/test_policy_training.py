@@ -367,6 +367,15 @@ def test_edge_keypoints_config_is_validated_and_release_keeps_the_edge_images(sy
         dataclasses.replace(m, edge_keypoint_cameras=("thermal",))
 
 
+def _assert_same_weights(a: Path, b: Path, subdirs: tuple[str, ...]) -> None:
+    """The checkpoints in each subdir of a and b hold exactly the same tensors."""
+    for sub in subdirs:
+        x = load_file(str(a / sub / "model.safetensors"))
+        y = load_file(str(b / sub / "model.safetensors"))
+        for k in x:
+            torch.testing.assert_close(x[k], y[k], atol=0, rtol=0, msg=f"{sub or 'ema'}:{k}")
+
+
 def test_ema_checkpoint_holds_the_average_raw_the_last_step_and_resume_keeps_both(data, stage1, tmp_path) -> None:
     from policy.weight_average import WeightAverage
 
@@ -399,11 +408,7 @@ def test_ema_checkpoint_holds_the_average_raw_the_last_step_and_resume_keeps_bot
     resumed.load_state()
     assert resumed.ema is not None and resumed.ema.updates == 2
     resumed.run(progress=False)
-    for sub in ("", "raw"):
-        x = load_file(str(tmp_path / "a" / sub / "model.safetensors"))
-        y = load_file(str(b / sub / "model.safetensors"))
-        for k in x:
-            torch.testing.assert_close(x[k], y[k], atol=0, rtol=0, msg=f"{sub or 'ema'}:{k}")
+    _assert_same_weights(tmp_path / "a", b, ("", "raw"))
     with pytest.raises(CheckpointMismatchError, match="ema_decay"):
         Trainer(dataclasses.replace(cfg4, ema_decay=0.9), data, tmp_path / "a", init_from=stage1).load_state()
 
@@ -441,11 +446,7 @@ def test_extra_averages_are_written_beside_the_checkpoint_and_resume(data, stage
     resumed.load_state()
     assert [x.updates for x in resumed.extra_emas] == [2, 2]
     resumed.run(progress=False)
-    for sub in ("ema_0.9", "ema_0.25"):
-        x = load_file(str(tmp_path / "a" / sub / "model.safetensors"))
-        y = load_file(str(b / sub / "model.safetensors"))
-        for k in x:
-            torch.testing.assert_close(x[k], y[k], atol=0, rtol=0, msg=f"{sub}:{k}")
+    _assert_same_weights(tmp_path / "a", b, ("ema_0.9", "ema_0.25"))
     with pytest.raises(CheckpointMismatchError, match="ema_extra_decays"):
         Trainer(dataclasses.replace(cfg3, ema_extra_decays=(0.9,)), data, tmp_path / "a", init_from=stage1).load_state()
 

@@ -3,20 +3,13 @@ with the hand 6 cm off (beyond the fingers' reach) it does not."""
 
 from __future__ import annotations
 
-import importlib.util
-from pathlib import Path
-
 import numpy as np
 
-ROOT = Path(__file__).resolve().parents[2]
+from bench_support import load_bench
 
 
 def _bench():
-    spec = importlib.util.spec_from_file_location("expert_close_tolerance", ROOT / "bench" / "expert_close_tolerance.py")
-    module = importlib.util.module_from_spec(spec)
-    assert spec.loader is not None
-    spec.loader.exec_module(module)
-    return module
+    return load_bench("expert_close_tolerance")
 
 
 def test_the_offset_expert_holds_on_target_and_misses_far_off() -> None:
