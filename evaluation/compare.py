@@ -104,21 +104,26 @@ def load_outcomes(results_dir: Path, method: str | None = None) -> dict[EpisodeK
 
 def load_head(dirs: Sequence[Path], method: str | None = None) -> dict[EpisodeKey, bool]:
     """One head's episodes from the sweeps it was run in.  The sweeps must have run the same weights
-    (each record's `weights_sha`), and an episode two of them hold must have the same outcome."""
+    (each record's `weights_sha`, evaluation.weights_id), and an episode two of them hold must have
+    the same outcome."""
+    from evaluation.weights_id import WeightsId, distinct_weights, record_id
+
     merged: dict[EpisodeKey, bool] = {}
-    shas: dict[str, Path] = {}
+    found: dict[WeightsId, Path] = {}
     for d in dirs:
         for r in _method_records(d, method):
-            if r.get("weights_sha") is not None:
-                shas.setdefault(r["weights_sha"], d)
+            rid = record_id(r)
+            if rid is not None:
+                found.setdefault(rid, d)
             key = record_key(r, EPISODE_FIELDS)
             if merged.setdefault(key, r["success"]) != r["success"]:
                 episode = ", ".join(f"{f} {v}" for f, v in zip(EPISODE_FIELDS, key))
                 raise EvalConfigError(f"{' + '.join(map(str, dirs))}: the sweeps disagree on the episode "
                                       f"({episode}); are they the same head?")
-    if len(shas) > 1:
+    distinct = distinct_weights(found)
+    if len(distinct) > 1:
         raise EvalConfigError(f"{' + '.join(map(str, dirs))}: one head's sweeps ran different weights "
-                              f"({', '.join(f'{sha[:12]} in {d}' for sha, d in shas.items())})")
+                              f"({', '.join(f'{i} in {found[i]}' for i in distinct)})")
     return merged
 
 

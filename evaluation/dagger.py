@@ -61,7 +61,7 @@ class PolicyBursts:
     @classmethod
     def for_checkpoint(cls, checkpoint: str | Path, rate: float, **kwargs: Any) -> "PolicyBursts":
         """Check that `checkpoint` loads (fails fast, naming what is wrong) and record its hash."""
-        from evaluation.rollout import weights_sha
+        from evaluation.weights_id import weights_sha
         from policy.checkpoint import load_checkpoint
         from policy.errors import PolicyError
 

@@ -30,6 +30,7 @@ from evaluation.delay import DelaySampler, env_seed, episode_rng
 from evaluation.errors import EvalConfigError
 from evaluation.grasp import GraspMonitor
 from evaluation.methods import MethodSpec
+from evaluation.weights_id import weights_file_sha, weights_sha
 from policy.efficientnet_lite import trunk_tokens
 from policy.inference import edge_embedding
 from sim.env import OBS_IMAGE_KEYS  # the camera keys a CameraFrame can render
@@ -50,19 +51,6 @@ class EpisodeJob:
     def to_dict(self) -> dict[str, Any]:
         return {"suite": self.suite, "task": self.task, "d_max": self.d_max, "seed": self.seed,
                 "episode": self.episode}
-
-
-def weights_sha(checkpoint_dir: Path) -> str:
-    """First 12 hex digits of the SHA-256 of a checkpoint's weights file (identifies the weights)."""
-    import hashlib
-
-    from policy.checkpoint import WEIGHTS_FILE
-
-    h = hashlib.sha256()
-    with open(Path(checkpoint_dir) / WEIGHTS_FILE, "rb") as fh:
-        for block in iter(lambda: fh.read(1 << 20), b""):
-            h.update(block)
-    return h.hexdigest()[:12]
 
 
 def _channels_last(x: torch.Tensor) -> torch.Tensor:
@@ -133,6 +121,7 @@ class PolicyRunner:
         self.cfg = self.model.cfg
         self.version = model_version(config)
         self.weights_sha = weights_sha(Path(spec.checkpoint))
+        self.weights_file_sha = weights_file_sha(Path(spec.checkpoint))
         if spec.mode == "vision" and self.cfg.head != "vision":
             raise EvalConfigError(f"method {spec.name}: mode 'vision' needs a vision-head checkpoint, "
                                   f"{spec.checkpoint} has head={self.cfg.head!r}")
@@ -505,6 +494,7 @@ def run_episodes(runner: PolicyRunner, jobs: Iterable[EpisodeJob], pool: EnvPool
                    "mean_k": float(np.mean(s.ks)) if s.ks else 0.0, "queries": s.queries,
                    "wall_s": round(time.monotonic() - s.started, 3), "checkpoint": spec.checkpoint,
                    "model_version": runner.version, "weights_sha": runner.weights_sha,
+                   "weights_file_sha": runner.weights_file_sha,  # absent before the 17th session (evaluation.weights_id)
                    "block_rows": runner.block_rows,  # absent in records made before fixed blocks existed
                    "host": this_host(torch.get_num_threads()),  # absent before the 11th session
                    "grasp": s.env.grasp.summary(),  # evaluation.grasp; absent in records made before it

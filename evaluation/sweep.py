@@ -172,17 +172,19 @@ def other_hosts(records: Iterable[dict[str, Any]], here: str) -> dict[str, int]:
 def _check_versions(cfg: SweepConfig, store: ResultsStore) -> None:
     """Refuse to resume into results made by other weights (or another temporal-ensembling decay)
     of the same method name."""
-    from evaluation.rollout import weights_sha
+    from evaluation.weights_id import checkpoint_id, record_id
 
     for m in cfg.methods:
-        have = {r.get("weights_sha") for r in store.records.values() if r["method"] == m.name}
-        if not have:
+        mine = [r for r in store.records.values() if r["method"] == m.name]
+        if not mine:
             continue
-        now = weights_sha(Path(m.checkpoint))
-        if have != {now}:
-            raise ResultsStoreError(f"{store.path}: method {m.name} has results from weights {sorted(map(str, have))}, "
+        now = checkpoint_id(Path(m.checkpoint))
+        other = sorted({"none recorded" if i is None else str(i)
+                        for i in map(record_id, mine) if i is None or not i.same_as(now)})
+        if other:
+            raise ResultsStoreError(f"{store.path}: method {m.name} has results from weights {other}, "
                                     f"its checkpoint {m.checkpoint} is now {now}; use another --out")
-        decays = {float(r.get("ensemble_decay", 0.0)) for r in store.records.values() if r["method"] == m.name}
+        decays = {float(r.get("ensemble_decay", 0.0)) for r in mine}
         if decays != {m.ensemble_decay}:
             raise ResultsStoreError(f"{store.path}: method {m.name} has results with ensemble_decay "
                                     f"{sorted(decays)}, this sweep uses {m.ensemble_decay}; use another --out")

@@ -99,12 +99,14 @@ def test_paired_counts_per_d_max_add_up_to_the_overall_pairing(tmp_path: Path) -
     assert rows[1].to_dict()["paired_per_d_max"]["0"] == {"only_base": 1, "only_this": 2, "p_value": 1.0}
 
 
-def _write_sha(d: Path, successes: list[bool], sha: str, d_max: int = 0) -> Path:
+def _write_sha(d: Path, successes: list[bool], sha: str, d_max: int = 0, file_sha: str | None = None) -> Path:
+    """Records of `sha`; with `file_sha`, as written since the seventeenth session (both digests)."""
     d.mkdir(parents=True, exist_ok=True)
+    extra = {} if file_sha is None else {"weights_file_sha": file_sha}
     with open(d / "results.jsonl", "a") as fh:
         for e, ok in enumerate(successes):
             fh.write(json.dumps({"method": "cloudedge", "suite": "goal", "task": "goal/t", "d_max": d_max,
-                                 "seed": 0, "episode": e, "success": ok, "weights_sha": sha}) + "\n")
+                                 "seed": 0, "episode": e, "success": ok, "weights_sha": sha, **extra}) + "\n")
     return d
 
 
@@ -122,6 +124,15 @@ def test_a_head_spread_over_sweeps_is_merged_and_checked(tmp_path: Path) -> None
     again = _write_sha(tmp_path / "again", [False, False], "aaa", d_max=0)  # episode 0 solved in a0, not here
     with pytest.raises(EvalConfigError, match="disagree on the episode.*d_max 0.*episode 0"):
         compare_groups([parse_group(f"{a0}+{again}"), parse_group(str(b0))])
+    # records made before the tensors' digest (the file's sha as weights_sha) merge with new ones
+    # through the file's sha; a re-saved file of the same tensors merges with new records only
+    old = _write_sha(tmp_path / "old", [True, False], "f1", d_max=0)
+    new = _write_sha(tmp_path / "new", [False, False], "t1", d_max=10, file_sha="f1")
+    resaved = _write_sha(tmp_path / "resaved", [True], "t1", d_max=20, file_sha="f2")
+    merged = compare_groups([parse_group(f"{old}+{new}+{resaved}"), parse_group(str(b0))])[0]
+    assert merged.episodes == 2 and merged.successes == (1,)  # the episodes b0 also holds (d_max 0)
+    with pytest.raises(EvalConfigError, match=r"ran different weights \(f1 \(file\) in .*old, t1 in .*resaved\)"):
+        compare_groups([parse_group(f"{old}+{resaved}"), parse_group(str(b0))])
     for bad in ("A=x+", "A=+x", "x++y"):
         with pytest.raises(EvalConfigError, match=r"DIR\[\+DIR"):
             parse_group(bad)

@@ -96,6 +96,38 @@ def test_resume_refuses_results_from_other_weights(tiny_checkpoints, tmp_path) -
         run_sweep(_cfg(tiny_checkpoints, workers=0), tmp_path, progress=False)
 
 
+def test_resume_matches_weights_by_their_tensors(tiny_checkpoints, tmp_path) -> None:
+    """A re-saved identical checkpoint (other file bytes) resumes into its records; records made
+    before the tensors' digest existed (the file's sha as `weights_sha`) resume with the unchanged
+    file and are refused with a re-saved one, since nothing then says the weights are the same."""
+    from evaluation.errors import ResultsStoreError
+    from evaluation.weights_id import weights_file_sha
+    from tests.safetensors_support import resave_header_reversed
+
+    resaved = tmp_path / "resaved"
+    resave_header_reversed(tiny_checkpoints["cloudedge"], resaved)
+
+    def one(ckpt: Path) -> SweepConfig:
+        return SweepConfig(methods=(MethodSpec("cloudedge", str(ckpt), "vision", seeds=(0,)),), suites=("pilot",),
+                           d_max=(0,), episodes_per_task=1, tasks_per_suite=1, max_steps=3, workers=0,
+                           envs_per_worker=1, group_size=1)
+
+    out = tmp_path / "new"
+    assert run_sweep(one(tiny_checkpoints["cloudedge"]), out, progress=False)["ran"] == 1
+    (rec,) = read_records(out / RESULTS_FILE)
+    assert rec["weights_file_sha"] == weights_file_sha(tiny_checkpoints["cloudedge"]) != weights_file_sha(resaved)
+    assert run_sweep(one(resaved), out, progress=False)["skipped"] == 1
+
+    old = tmp_path / "old"
+    old.mkdir()
+    legacy = {k: v for k, v in rec.items() if k != "weights_file_sha"}
+    legacy["weights_sha"] = rec["weights_file_sha"]
+    (old / RESULTS_FILE).write_text(json.dumps(legacy) + "\n")
+    assert run_sweep(one(tiny_checkpoints["cloudedge"]), old, progress=False)["skipped"] == 1
+    with pytest.raises(ResultsStoreError, match=rf"weights \['{legacy['weights_sha']} \(file\)'\].*another --out"):
+        run_sweep(one(resaved), old, progress=False)
+
+
 def test_resume_names_stored_records_from_other_hosts(monkeypatch) -> None:
     import torch
 
