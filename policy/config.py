@@ -3,12 +3,14 @@
 Presets (`cloudedge train --config NAME`):
   single_path            stage 1: backbone + single-path L1 regression head on fresh frames (OFT analogue)
   cloudedge              stage 2: LoRA on the stage-1 backbone + Vision-Augmented Action Head,
-                         paired-frame dual-path loss (W = 21, λ ramped 0 → λ_max)
+                         paired-frame dual-path loss (W = 21, λ ramped 0 → λ_max); the checkpoint
+                         is the weight average (ema_decay 0.995), the last step's weights in raw/
   ablate_no_vision       stage 2 without the edge encoder (head sees stale cloud features only)
   ablate_large_encoder   stage 2 with EfficientNet-Lite2 as the edge encoder
   ablate_fresh_only      stage 2 with L = L_fresh (λ ≡ 0)
   ablate_stale_only      stage 2 with L = L_stale (λ ≡ 1)
-  ablate_both            stage 2 with both paths (identical to `cloudedge`; Table 2a's last row)
+  ablate_both            stage 2 with both paths: `cloudedge` without the weight average, as every
+                         ablate_* preset is (Table 2a compares recipes without it)
   cloudedge_edge_proprio `cloudedge` plus current proprio fed to the edge head (not in the paper)
   single_path_spatial    `single_path` plus the trainable spatial-keypoint image pathway (policy/spatial.py)
   cloudedge_spatial      `cloudedge` on a `single_path_spatial` backbone
@@ -214,11 +216,14 @@ _SINGLE = ModelConfig(head="single")
 _CLOUDEDGE = ModelConfig(head="vision", edge_encoder="lite0", lora_rank=8, edge_cameras=("agentview", "wrist"),
                          edge_feature="map")
 _SPATIAL = 32  # keypoints of the *_spatial presets
+SHIPPED_EMA_DECAY = 0.995  # the `cloudedge` preset's weight average (about the last 200 steps)
 
 PRESETS: dict[str, TrainConfig] = {
     "single_path": TrainConfig(name="single_path", stage="single", model=_SINGLE, steps=3000),
+    # the weight average: better than the last step's weights in each of five trainings, on 160-240
+    # paired gate episodes each (docs/training.md "The shipped head with the weight average")
     "cloudedge": TrainConfig(name="cloudedge", stage="dualpath", model=_CLOUDEDGE,
-                             init_from="checkpoints/single_path", steps=2000),
+                             init_from="checkpoints/single_path", steps=2000, ema_decay=SHIPPED_EMA_DECAY),
     "ablate_no_vision": TrainConfig(name="ablate_no_vision", stage="dualpath",
                                     model=dataclasses.replace(_CLOUDEDGE, edge_encoder="none"),
                                     init_from="checkpoints/single_path", steps=2000),

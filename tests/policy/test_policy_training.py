@@ -84,7 +84,8 @@ def test_train_two_steps_then_resume_equals_straight_run(data, tmp_path) -> None
 
 
 def test_stage2_dual_path_round_trip_gives_identical_actions(data, stage1, tmp_path, synthetic_demos) -> None:
-    cfg = dataclasses.replace(preset("cloudedge"), steps=3, **STEPS)
+    # without the preset's weight average, so that the checkpoint is the in-memory model's last step
+    cfg = dataclasses.replace(preset("cloudedge"), steps=3, ema_decay=0.0, **STEPS)
     trainer = Trainer(cfg, data, tmp_path / "ce", init_from=stage1)
     base, _ = load_checkpoint(stage1)
     torch.testing.assert_close(trainer.model.backbone.blocks[0].q.base.weight, base.backbone.blocks[0].q.weight)
@@ -312,7 +313,8 @@ def test_waypoint_config_is_validated(tmp_path, capsys) -> None:
 
 
 def _keypoint_cfg(k: int = 4):
-    cfg = dataclasses.replace(preset("cloudedge"), steps=3, **STEPS)
+    # no weight average: the tests hold the checkpoint against the in-memory model's last step
+    cfg = dataclasses.replace(preset("cloudedge"), steps=3, ema_decay=0.0, **STEPS)
     return dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, edge_keypoints=k))
 
 
@@ -414,6 +416,13 @@ def test_ema_checkpoint_holds_the_average_raw_the_last_step_and_resume_keeps_bot
 
 
 def test_ema_decay_is_validated(tmp_path, capsys) -> None:
+    from policy.config import SHIPPED_EMA_DECAY
+
+    # the shipped head's recipe keeps the weight average; Table 2a's recipes do not
+    assert preset("cloudedge").ema_decay == SHIPPED_EMA_DECAY == 0.995
+    assert all(preset(n).ema_decay == 0.0 for n in ("ablate_both", "ablate_fresh_only", "ablate_stale_only",
+                                                     "ablate_no_vision", "ablate_large_encoder"))
+    assert dataclasses.replace(preset("ablate_both"), name="cloudedge", ema_decay=SHIPPED_EMA_DECAY) == preset("cloudedge")
     with pytest.raises(ConfigError, match=r"ema_decay=1.0 must lie in \[0, 1\)"):
         dataclasses.replace(preset("cloudedge"), ema_decay=1.0)
     assert "ema_decay=-0.5 must lie in [0, 1)" in _train_cli_error(tmp_path, capsys, "--config", "cloudedge",
@@ -452,7 +461,8 @@ def test_extra_averages_are_written_beside_the_checkpoint_and_resume(data, stage
 
 
 def test_extra_averages_are_validated(tmp_path, capsys) -> None:
-    base = preset("cloudedge")
+    base = preset("ablate_both")  # no weight average of its own
+    assert base.ema_decay == 0.0
     with pytest.raises(ConfigError, match="needs ema_decay > 0"):
         dataclasses.replace(base, ema_extra_decays=(0.9,))
     with pytest.raises(ConfigError, match=r"ema_extra_decays: 1.0 must lie in \(0, 1\)"):
@@ -461,5 +471,5 @@ def test_extra_averages_are_validated(tmp_path, capsys) -> None:
         dataclasses.replace(base, ema_decay=0.5, ema_extra_decays=(0.9, 0.5))
     err = _train_cli_error(tmp_path, capsys, "--config", "cloudedge", "--ema-decay", "0.995", "--ema-extra", "0.99,x")
     assert "--ema-extra '0.99,x'" in err and "e.g. 0.99,0.999" in err
-    err = _train_cli_error(tmp_path, capsys, "--config", "cloudedge", "--ema-extra", "0.99")
+    err = _train_cli_error(tmp_path, capsys, "--config", "cloudedge", "--ema-decay", "0", "--ema-extra", "0.99")
     assert "needs ema_decay > 0" in err
