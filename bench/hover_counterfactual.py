@@ -82,10 +82,13 @@ def _pick(results: Path, category: str, n: int) -> list[dict[str, Any]]:
 
 
 def main(argv: list[str]) -> int:
+    from evaluation.grasp import CATEGORIES
+
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--ckpt", required=True, help="the vision-head checkpoint the sweep ran")
     p.add_argument("--results", required=True, type=Path, help="a sweep's results dir with d_max 0 episodes")
-    p.add_argument("--category", default="no_close", help="grasp category of the episodes to re-run (default no_close)")
+    p.add_argument("--category", default="no_close", choices=CATEGORIES,
+                   help="grasp category of the episodes to re-run (default no_close)")
     p.add_argument("--episodes", type=int, default=8, help="at most this many episodes (default 8)")
     p.add_argument("--k", default="1,3,5,10,20", help="staleness of h in steps, comma-separated (default 1,3,5,10,20)")
     p.add_argument("--radius-m", type=float, default=0.025, help="xy distance to the target's centre (default 0.025)")
@@ -124,7 +127,14 @@ def main(argv: list[str]) -> int:
     if not picked:
         print(f"no d_max 0 CloudEdge episode of category {args.category!r} in {args.results}", file=sys.stderr)
         return 1
-    runner = PolicyRunner(MethodSpec("cloudedge", args.ckpt, "vision"))
+    from evaluation.errors import EvalConfigError
+    from policy.errors import PolicyError
+
+    try:
+        runner = PolicyRunner(MethodSpec("cloudedge", args.ckpt, "vision"))
+    except (EvalConfigError, PolicyError, OSError) as exc:
+        print(f"--ckpt {args.ckpt}: {exc}", file=sys.stderr)
+        return 2
     report: list[dict[str, Any]] = []
     totals: dict[int, dict[str, float]] = {}
     for r in picked:

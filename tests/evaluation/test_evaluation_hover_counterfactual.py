@@ -59,3 +59,18 @@ def test_k0_reproduces_a_real_trace(tiny_checkpoints) -> None:
                                 n_envs=1, max_steps=6, trace=True))
     out = hc.counterfactual(runner, rec["trace"], steps=[1, 3, 5], ks=[2])
     assert out[0]["steps"] == 3 and out[0]["same_as_trace"] and out[2]["steps"] == 2
+
+
+def test_cli_names_a_bad_category_and_a_checkpoint_without_a_vision_head(tiny_checkpoints, tmp_path, capsys) -> None:
+    import json
+
+    hc = load_bench("hover_counterfactual")
+    rec = {"method": "cloudedge", "suite": "pilot", "task": "pilot/bear_in_box_static", "d_max": 0, "seed": 0,
+           "episode": 0, "success": False, "grasp": {"target_lift_max_m": 0.0, "first_close": None}}
+    (tmp_path / "results.jsonl").write_text(json.dumps(rec) + "\n")
+    with pytest.raises(SystemExit) as err:
+        hc.main(["--ckpt", "x", "--results", str(tmp_path), "--category", "nope"])
+    assert err.value.code == 2 and "choose from 'success', 'no_close'" in capsys.readouterr().err
+    assert hc.main(["--ckpt", str(tiny_checkpoints["single_path"]), "--results", str(tmp_path)]) == 2
+    assert "needs a vision-head checkpoint" in capsys.readouterr().err
+    assert hc.main(["--ckpt", "x", "--results", str(tmp_path), "--category", "held"]) == 1  # none of that kind
