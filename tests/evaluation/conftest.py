@@ -21,7 +21,8 @@ def tiny_checkpoints(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path
     fast = dict(log_every=1, ckpt_every=1000, lr_warmup_steps=1, lambda_warmup_steps=1, holdout_every=2,
                 batch_size=8, steps=3)
     s1 = dataclasses.replace(preset("single_path"), **fast)
-    # the last step's weights (no weight average): 3 steps of an average barely move the new head
+    # the last step's weights, as before the preset kept an average: 3 averaged steps leave the new
+    # head too flat for the tests that need its chunks to change (test_evaluation_rollout's replan test)
     s2 = dataclasses.replace(preset("cloudedge"), ema_decay=0.0, **fast)
     data = prepare_data(demos, [s1.model, s2.model], 2, cache_root=root / "cache", progress=False)
     Trainer(s1, data, root / "single_path").run(progress=False)
