@@ -54,7 +54,8 @@ def hover_steps(log: Sequence[dict[str, Any]], radius_m: float, dz_m: float, ope
 def counterfactual(actor: Actor, trace: Sequence[dict[str, Any]], steps: Sequence[int],
                    ks: Sequence[int]) -> dict[int, dict[str, Any]]:
     """Per k (0 included): the head's chunks at `steps` with h from query t − k and z_t, proprio
-    from query t.  Steps with t − k < 0 are left out of that k."""
+    from query t.  Steps with t − k < 0 are left out of that k.  The k = 0 row also says whether
+    the head gave the trace's chunks again (`same_as_trace`)."""
     by_t = {q["t"]: q for q in trace}
     out: dict[int, dict[str, Any]] = {}
     for k in sorted({0, *ks}):
@@ -66,8 +67,9 @@ def counterfactual(actor: Actor, trace: Sequence[dict[str, Any]], steps: Sequenc
         chunks = actor.act(np.stack([by_t[t - k]["h"] for t in use]), z, [by_t[t]["proprio"] for t in use])
         g = chunks[:, :, GRIPPER]
         out[k] = {"steps": len(use), "close_now": int((g[:, 0] >= 0).sum()), "grip0_mean": float(g[:, 0].mean()),
-                  "close_in_chunk": int((g.max(1) >= 0).sum()),
-                  "same_as_trace": bool(k > 0 or all(np.array_equal(c, by_t[t]["chunk"]) for c, t in zip(chunks, use)))}
+                  "close_in_chunk": int((g.max(1) >= 0).sum())}
+        if k == 0:  # asked again as it was: the trace's own chunks, bit for bit
+            out[k]["same_as_trace"] = all(np.array_equal(c, by_t[t]["chunk"]) for c, t in zip(chunks, use))
     return out
 
 
@@ -105,23 +107,16 @@ def main(argv: list[str]) -> int:
     if not (args.results / "results.jsonl").is_file():
         p.error(f"--results {args.results}: no results.jsonl there")
 
-    from evaluation.grasp import classify
-    from evaluation.methods import MethodSpec
     import torch
 
-    from evaluation.rollout import CameraEnv, EnvPool, EpisodeJob, PolicyRunner, eval_threads, run_episodes
+    from evaluation.geometry_log import geometry_env
+    from evaluation.grasp import classify
+    from evaluation.methods import MethodSpec
+    from evaluation.rollout import EnvPool, EpisodeJob, PolicyRunner, eval_threads, run_episodes
 
     torch.set_num_threads(eval_threads())  # the sweep workers' count, so that the rerun is theirs
     log: list[dict[str, Any]] = []
-
-    class GeometryEnv(CameraEnv):
-        def step(self, action: np.ndarray) -> Any:
-            out = super().step(action)
-            env = self.env
-            log.append({"t": env.step_count, "ee_m": env.controller.ee_pose(env.data)[0].tolist(),
-                        "target_m": env.world.pos(env.task.goals[0].obj).tolist(),
-                        "grip": float(action[GRIPPER]), "fingers_m": float(np.sum(env.world.finger_qpos_m()))})
-            return out
+    GeometryEnv = geometry_env(log)
 
     picked = _pick(args.results, args.category, args.episodes)
     if not picked:
@@ -150,7 +145,7 @@ def main(argv: list[str]) -> int:
         for k, row in cf.items():
             if row["steps"]:
                 print(f"  k={k:2d}: close now {row['close_now']:3d} / {row['steps']}, mean grip0 {row['grip0_mean']:+.2f}, "
-                      f"close in chunk {row['close_in_chunk']}" + ("" if row["same_as_trace"] else "  (k=0 != trace!)"))
+                      f"close in chunk {row['close_in_chunk']}" + ("" if row.get("same_as_trace", True) else "  (k=0 != trace!)"))
                 t = totals.setdefault(k, {"steps": 0, "close_now": 0, "close_in_chunk": 0, "grip0_sum": 0.0})
                 t["steps"] += row["steps"]
                 t["close_now"] += row["close_now"]

@@ -47,21 +47,12 @@ def main(argv: list[str]) -> int:
 
     from evaluation.grasp import classify
     from evaluation.methods import MethodSpec
-    from evaluation.rollout import CameraEnv, EnvPool, EpisodeJob, PolicyRunner, run_episodes
-    from sim.tasks import goal_site
+    from evaluation.geometry_log import geometry_env
+    from evaluation.rollout import EnvPool, EpisodeJob, PolicyRunner, run_episodes
 
     log: list[dict[str, Any]] = []
 
-    class GeometryEnv(CameraEnv):
-        def step(self, action: np.ndarray) -> Any:
-            out = super().step(action)
-            env, goal = self.env, self.env.task.goals[0]
-            site = goal_site(goal)
-            log.append({"t": env.step_count, "ee_m": env.controller.ee_pose(env.data)[0].tolist(),
-                        "target_m": env.world.pos(goal.obj).tolist(),
-                        "site_m": env.world.pos(site).tolist(),
-                        "grip": float(action[6]), "fingers_m": float(np.sum(env.world.finger_qpos_m()))})
-            return out
+    GeometryEnv = geometry_env(log)
 
     runner = PolicyRunner(MethodSpec("cloudedge", args.ckpt, "vision"))
     report: dict[str, Any] = {}

@@ -30,7 +30,7 @@ from evaluation.delay import DelaySampler, env_seed, episode_rng
 from evaluation.errors import EvalConfigError
 from evaluation.grasp import GraspMonitor
 from evaluation.methods import MethodSpec
-from evaluation.weights_id import weights_file_sha, weights_sha
+from evaluation.weights_id import checkpoint_id
 from policy.efficientnet_lite import trunk_tokens
 from policy.inference import edge_embedding
 from sim.env import OBS_IMAGE_KEYS  # the camera keys a CameraFrame can render
@@ -120,8 +120,7 @@ class PolicyRunner:
         self.model, config = load_checkpoint(Path(spec.checkpoint))
         self.cfg = self.model.cfg
         self.version = model_version(config)
-        self.weights_sha = weights_sha(Path(spec.checkpoint))
-        self.weights_file_sha = weights_file_sha(Path(spec.checkpoint))
+        self.weights = checkpoint_id(Path(spec.checkpoint))  # evaluation.weights_id: tensors' and file's digest
         if spec.mode == "vision" and self.cfg.head != "vision":
             raise EvalConfigError(f"method {spec.name}: mode 'vision' needs a vision-head checkpoint, "
                                   f"{spec.checkpoint} has head={self.cfg.head!r}")
@@ -493,8 +492,8 @@ def run_episodes(runner: PolicyRunner, jobs: Iterable[EpisodeJob], pool: EnvPool
                    "max_steps": s.max_steps, "env_seed": env_seed(s.job.seed, s.job.episode),
                    "mean_k": float(np.mean(s.ks)) if s.ks else 0.0, "queries": s.queries,
                    "wall_s": round(time.monotonic() - s.started, 3), "checkpoint": spec.checkpoint,
-                   "model_version": runner.version, "weights_sha": runner.weights_sha,
-                   "weights_file_sha": runner.weights_file_sha,  # absent before the 17th session (evaluation.weights_id)
+                   "model_version": runner.version, "weights_sha": runner.weights.tensors,
+                   "weights_file_sha": runner.weights.file,  # absent before the 17th session (evaluation.weights_id)
                    "block_rows": runner.block_rows,  # absent in records made before fixed blocks existed
                    "host": this_host(torch.get_num_threads()),  # absent before the 11th session
                    "grasp": s.env.grasp.summary(),  # evaluation.grasp; absent in records made before it

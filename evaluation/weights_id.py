@@ -68,19 +68,13 @@ def record_id(record: dict[str, Any]) -> WeightsId | None:
 
 
 def distinct_weights(ids: Iterable[WeightsId]) -> list[WeightsId]:
-    """One representative of every set of ids that name the same weights (linked through
-    `same_as`; an old record links to a new one through the file digest they share)."""
-    unique = list(dict.fromkeys(ids))
-    parent = list(range(len(unique)))
-
-    def root(i: int) -> int:
-        while parent[i] != i:
-            parent[i] = parent[parent[i]]
-            i = parent[i]
-        return i
-
-    for i, a in enumerate(unique):
-        for j in range(i):
-            if a.same_as(unique[j]):
-                parent[root(i)] = root(j)
-    return [unique[i] for i in range(len(unique)) if root(i) == i]
+    """The first of every set of ids that name the same weights: an id with a tensors' digest is
+    keyed by it, one without by the tensors' digest of any id with its file digest, else by the
+    file digest alone (one file holds one set of tensors)."""
+    ids = list(ids)
+    tensors_of_file = {i.file: i.tensors for i in ids if i.tensors is not None}
+    first: dict[tuple[str, str], WeightsId] = {}
+    for i in ids:
+        tensors = i.tensors if i.tensors is not None else tensors_of_file.get(i.file)
+        first.setdefault(("tensors", tensors) if tensors is not None else ("file", i.file), i)
+    return list(first.values())

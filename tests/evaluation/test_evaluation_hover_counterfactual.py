@@ -74,3 +74,19 @@ def test_cli_names_a_bad_category_and_a_checkpoint_without_a_vision_head(tiny_ch
     assert hc.main(["--ckpt", str(tiny_checkpoints["single_path"]), "--results", str(tmp_path)]) == 2
     assert "needs a vision-head checkpoint" in capsys.readouterr().err
     assert hc.main(["--ckpt", "x", "--results", str(tmp_path), "--category", "held"]) == 1  # none of that kind
+
+
+def test_geometry_env_logs_the_state_each_query_sees(tiny_checkpoints) -> None:
+    from evaluation.geometry_log import geometry_env
+    from evaluation.methods import MethodSpec
+    from evaluation.rollout import EnvPool, EpisodeJob, PolicyRunner, run_episodes
+
+    log: list[dict] = []
+    runner = PolicyRunner(MethodSpec("cloudedge", str(tiny_checkpoints["cloudedge"]), "vision"))
+    with EnvPool(env_factory=geometry_env(log)) as pool:
+        rec = next(run_episodes(runner, [EpisodeJob("pilot", "pilot/bear_in_box_static", 0, 0, 0)], pool,
+                                n_envs=1, max_steps=4, trace=True))
+    assert [e["t"] for e in log] == [1, 2, 3, 4]  # the state after step t - 1: what the query at t sees
+    executed = [q["action"][6] for q in rec["trace"]]
+    assert [e["grip"] for e in log] == pytest.approx(executed)
+    assert all(len(e["ee_m"]) == len(e["target_m"]) == len(e["site_m"]) == 3 and e["fingers_m"] >= 0 for e in log)
