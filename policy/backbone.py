@@ -21,6 +21,16 @@ from policy.minilm import EMBED_DIM as LANG_DIM
 
 # Channels of the last MBConv stage per Lite variant (tokens the backbone projects).
 TRUNK_CHANNELS: dict[str, int] = {"lite0": 320, "lite1": 320, "lite2": 352}
+# Channels of the stride-16 map (the last stage before the final stride-2 one) per Lite variant.
+STRIDE16_CHANNELS: dict[str, int] = {"lite0": 112, "lite1": 112, "lite2": 120}
+
+
+def map_channels(variant: str, stride: int) -> int:
+    """Channels of `variant`'s trunk map at output stride 16 or 32 (EfficientNetLite.stride_channels)."""
+    table = {32: TRUNK_CHANNELS, 16: STRIDE16_CHANNELS}
+    if stride not in table:
+        raise ConfigError(f"map stride {stride} unsupported; valid: {sorted(table)}")
+    return table[stride][variant]
 
 
 def tokens_per_camera(cfg: ModelConfig) -> int:

@@ -65,8 +65,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                    help=f"override the cameras the edge encoder v_psi sees each step, comma-separated from "
                         f"{','.join(CAMERAS)} (each costs one encoder pass per edge step)")
     p.add_argument("--edge-feature", default=None, choices=EDGE_FEATURES,
-                   help="override what z_t keeps of each edge camera: the pooled 1280-d embedding (preset) or the "
-                        "flattened stride-32 trunk map (keeps where things are)")
+                   help="override what z_t keeps of each edge camera: the pooled 1280-d embedding, the "
+                        "flattened stride-32 trunk map ('map', the cloudedge preset's; keeps where things are), or "
+                        "the flattened stride-16 map of the stage before it ('map16': a 4x finer grid, 112 channels)")
     p.add_argument("--threads", type=int, default=1,
                    help="torch CPU threads (default 1: on this shared 2-core box 1 thread ran 2.5-3.5x "
                         "faster per step than 2 under load)")

@@ -29,9 +29,11 @@ from policy.errors import ConfigError
 CAMERAS: tuple[str, ...] = ("agentview", "wrist")
 ENCODERS: tuple[str, ...] = ("lite0", "lite1", "lite2")
 HEADS: tuple[str, ...] = ("single", "vision")
-# what z_t keeps of each edge camera's encoder output: the pooled 1280-d head embedding, or the
-# stride-32 trunk map flattened (Lite0 at 128²: 4×4×320 = 5120-d; keeps where things are)
-EDGE_FEATURES: tuple[str, ...] = ("pooled", "map")
+# what z_t keeps of each edge camera's encoder output: the pooled 1280-d head embedding, the
+# stride-32 trunk map flattened (Lite0 at 128²: 4×4×320 = 5120-d; keeps where things are), or the
+# stride-16 map of the stage before it, flattened ("map16", Lite0: 8×8×112 = 7168-d, a 4× finer grid)
+EDGE_FEATURES: tuple[str, ...] = ("pooled", "map", "map16")
+EDGE_MAP_STRIDES: dict[str, int] = {"map": 32, "map16": 16}  # output stride of each map feature
 STAGES: tuple[str, ...] = ("single", "dualpath")
 LOSS_PATHS: tuple[str, ...] = ("both", "fresh", "stale")
 
@@ -63,7 +65,7 @@ class ModelConfig:
     head: str = "single"  # "single": L1 regression head on h; "vision": Vision-Augmented Action Head
     edge_encoder: str = "lite0"  # frozen edge encoder v_psi for the vision head; "none" = no current vision
     edge_cameras: tuple[str, ...] = ("agentview",)  # cameras v_psi encodes each edge step (z_t: concat over them)
-    edge_feature: str = "pooled"  # z_t per edge camera: "pooled" embedding or the flattened trunk "map" (EDGE_FEATURES)
+    edge_feature: str = "pooled"  # z_t per edge camera: "pooled" embedding or a flattened trunk map (EDGE_FEATURES)
     edge_proprio: bool = False  # also feed current proprio to the vision head (off: paper-faithful)
     head_hidden: int = 256  # residual-MLP width of either head
     head_blocks: int = 2  # residual blocks in the head MLP
@@ -141,6 +143,11 @@ class ModelConfig:
     @property
     def uses_edge_vision(self) -> bool:
         return self.head == "vision" and self.edge_encoder != "none" and bool(self.edge_cameras)
+
+    @property
+    def edge_map_stride(self) -> int | None:
+        """Output stride of the trunk map z_t flattens (32 for "map", 16 for "map16"); None: pooled."""
+        return EDGE_MAP_STRIDES.get(self.edge_feature)
 
 
 @dataclass(frozen=True)

@@ -34,6 +34,7 @@ INPUT_MEAN_RGB: tuple[float, float, float] = (127.0, 127.0, 127.0)
 INPUT_STD_RGB: tuple[float, float, float] = (128.0, 128.0, 128.0)
 BN_EPS = 1e-3
 HEAD_CHANNELS = 1280
+STEM_STRIDE = 2  # the stem conv's stride (before the first MBConv stage)
 
 
 @dataclass(frozen=True)
@@ -187,6 +188,12 @@ class EfficientNetLite(nn.Module):
             raise ConfigError(f"state_dict has {stage + 1} stages, expected {len(STAGE_STRIDES)}")
         self._blocks = nn.ModuleList(blocks)
         self.trunk_channels = int(prev_out)
+        # output stride → (blocks up to the end of the last stage at that stride, its channels)
+        self._stride_ends: dict[int, tuple[int, int]] = {}
+        out_stride = STEM_STRIDE
+        for i, block in enumerate(blocks):
+            out_stride *= block._depthwise_conv.stride[0]
+            self._stride_ends[out_stride] = (i + 1, block._project_conv.out_channels)
         self._conv_head = Conv2dSame(self.trunk_channels, HEAD_CHANNELS, 1, bias=False)
         self._bn1 = nn.BatchNorm2d(HEAD_CHANNELS, eps=BN_EPS)
         self._fc = nn.Linear(HEAD_CHANNELS, state_dict["_fc.weight"].shape[0])
@@ -227,6 +234,37 @@ class EfficientNetLite(nn.Module):
         for block in self._blocks:
             x = block(x)
         return x
+
+    @property
+    def map_strides(self) -> tuple[int, ...]:
+        """Output strides whose maps `trunk_maps` can return (Lite: 2, 4, 8, 16, 32)."""
+        return tuple(sorted(self._stride_ends))
+
+    def stride_channels(self, stride: int) -> int:
+        """Channels of the map at `stride` (the last stage at that output stride; Lite0: 112 at 16)."""
+        if stride not in self._stride_ends:
+            raise ConfigError(f"stride {stride} is not an output stride of this trunk; valid: {list(self.map_strides)}")
+        return self._stride_ends[stride][1]
+
+    def trunk_maps(self, x: torch.Tensor, strides: tuple[int, ...]) -> dict[int, torch.Tensor]:
+        """Normalised images → {stride: the map at the end of the last stage at that output stride}.
+
+        The same blocks as `trunk`, in the same order, stopping after the deepest one asked for:
+        `trunk_maps(x, (32,))[32]` is `trunk(x)` bit for bit (tested), and a stride-16 map alone
+        skips the last two stages."""
+        if not strides:
+            raise ConfigError("trunk_maps: give at least one stride")
+        for s in strides:
+            self.stride_channels(s)  # raises on a stride the trunk has no map at
+        ends = {s: self._stride_ends[s][0] for s in strides}
+        want = {end: s for s, end in ends.items()}
+        out: dict[int, torch.Tensor] = {}
+        x = F.relu6(self._bn0(self._conv_stem(x)), inplace=True)
+        for i, block in enumerate(self._blocks[:max(ends.values())]):
+            x = block(x)
+            if i + 1 in want:
+                out[want[i + 1]] = x
+        return out
 
     def head_map(self, trunk_map: torch.Tensor) -> torch.Tensor:
         """Last-stage map → 1280-channel head map (before pooling)."""
@@ -278,3 +316,17 @@ def encode_images(model: EfficientNetLite, images_uint8: np.ndarray, batch_size:
         pooled.append(model.pooled(t).half().numpy())
         tokens.append(trunk_tokens(t).numpy())
     return np.concatenate(tokens), np.concatenate(pooled)
+
+
+@torch.inference_mode()
+def encode_map_tokens(model: EfficientNetLite, images_uint8: np.ndarray, stride: int, batch_size: int = 16
+                      ) -> np.ndarray:
+    """(N, H, W, 3) uint8 images → (N, (H/stride)·(W/stride), C) fp16 tokens of the trunk map at
+    output `stride` (`EfficientNetLite.trunk_maps`), channels-last in batches as `encode_images`."""
+    model = model.to(memory_format=torch.channels_last)
+    out = []
+    for start in range(0, len(images_uint8), batch_size):
+        x = model.preprocess(torch.from_numpy(np.ascontiguousarray(images_uint8[start:start + batch_size])))
+        out.append(trunk_tokens(model.trunk_maps(x.contiguous(memory_format=torch.channels_last),
+                                                 (stride,))[stride]).numpy())
+    return np.concatenate(out)

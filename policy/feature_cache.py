@@ -2,7 +2,7 @@
 
 Everything frozen is computed once per demo set: EfficientNet-Lite last-stage tokens of every
 backbone camera frame (N, P, C) fp16, pooled 1280-d embeddings for the edge encoder (N, 1280) fp16,
-and the MiniLM embedding of every episode's instruction (E, 384).  Training then only runs the
+stride-16 map tokens (N, 64, C16) fp16 for an edge whose z_t is "map16", and the MiniLM embedding of every episode's instruction (E, 384).  Training then only runs the
 small trainable transformer and heads.  Location: $CLOUDEDGE_CACHE, else data/cache/policy.
 Entries are per episode, keyed by a hash of the episode, so a growing demo set only encodes
 its new episodes.
@@ -14,8 +14,8 @@ import hashlib
 import json
 import logging
 import os
-from collections.abc import Sequence
-from dataclasses import dataclass
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Protocol
 
@@ -117,6 +117,7 @@ class FeatureCache:
     pooled: dict[str, np.ndarray]  # "<variant>/<camera>" → (N, 1280) fp16 pooled embeddings
     lang: np.ndarray  # (E, 384) float32 instruction embeddings per episode
     path: Path
+    tokens16: dict[str, np.ndarray] = field(default_factory=dict)  # "<variant>/<camera>" → (N, P16, C16) fp16
 
     def image_tokens(self, variant: str, cameras: Sequence[str], frames: np.ndarray) -> np.ndarray:
         """(B, n_cam·P, C) float32 backbone image tokens of the given frames."""
@@ -125,7 +126,13 @@ class FeatureCache:
     def edge_features(self, variant: str, cameras: Sequence[str], frames: np.ndarray,
                       feature: str = "pooled") -> np.ndarray:
         """(B, n_cam·1280) float32 z_t of the given frames; `feature` "map": each camera's trunk
-        tokens flattened, (B, n_cam·P·C) (ModelConfig.edge_feature)."""
+        tokens flattened, (B, n_cam·P·C); "map16": its stride-16 tokens flattened (ModelConfig.edge_feature)."""
+        if feature == "map16":
+            missing = [c for c in cameras if f"{variant}/{c}" not in self.tokens16]
+            if missing:
+                raise DemoDataError(f"edge feature 'map16': the cache holds no stride-16 {variant} maps of {missing}")
+            return np.concatenate([self.tokens16[f"{variant}/{c}"][frames].reshape(len(frames), -1) for c in cameras],
+                                  axis=1).astype(np.float32)
         if feature == "map":
             return np.concatenate([self.tokens[f"{variant}/{c}"][frames].reshape(len(frames), -1) for c in cameras],
                                   axis=1).astype(np.float32)
@@ -135,54 +142,75 @@ class FeatureCache:
 def build_cache(d: DemoArraysLike, token_variants: Sequence[str], pooled_variants: Sequence[str],
                 cameras: Sequence[str] = ("agentview", "wrist"), root: Path | None = None,
                 progress: bool = True, batch_size: int = 16,
-                token_cameras: Sequence[str] | None = None) -> FeatureCache:
+                token_cameras: Sequence[str] | None = None,
+                map16_variants: Sequence[str] = (), map16_cameras: Sequence[str] = ()) -> FeatureCache:
     """Load, or compute and store, the frozen features this demo set and these variants need.
 
     Entries are per episode (`<root>/<variant>_<camera>/<episode key>.npz`), so a growing demo set
     only encodes its new episodes.  Every entry stores both outputs; `token_cameras` (default: all
     `cameras`) limits which cameras' tokens are loaded into memory — an edge-only camera needs just
-    its pooled embedding (the wrist tokens of 76.5k frames would be 0.8 GB)."""
+    its pooled embedding (the wrist tokens of 76.5k frames would be 0.8 GB).  `map16_variants` ×
+    `map16_cameras`: also the stride-16 map tokens (folder `<variant>-s16_<camera>`; 1.1 GB per
+    camera for 76.5k Lite0 frames), for edge heads whose z_t is "map16"."""
     import torch
     from tqdm import tqdm
 
-    from policy.efficientnet_lite import encode_images, load_efficientnet_lite
+    from policy.efficientnet_lite import encode_images, encode_map_tokens, load_efficientnet_lite
 
     validate_demos(d)
     root = root or default_cache_root()
     starts = np.flatnonzero(np.r_[True, d.episode[1:] != d.episode[:-1]])
     bounds = list(zip(starts, np.r_[starts[1:], len(d.episode)]))
     keys = [episode_key(d, int(d.episode[a]), np.arange(a, b)) for a, b in bounds]
+    def fill(folder: Path, variant: str, cam: str, desc: str,
+             encode: Callable[[Any, np.ndarray], dict[str, np.ndarray]]) -> None:
+        """Encode and store every episode whose entry `folder` lacks (written atomically)."""
+        folder.mkdir(parents=True, exist_ok=True)
+        todo = [i for i, k in enumerate(keys) if not (folder / f"{k}.npz").exists()]
+        if not todo:
+            return
+        model = load_efficientnet_lite(variant)
+        images = getattr(d, cam)
+        with torch.inference_mode():
+            for i in tqdm(todo, desc=desc, disable=not progress, unit="episode"):
+                a, b = bounds[i]
+                tmp = folder / f"{keys[i]}.tmp.npz"
+                np.savez(tmp, **encode(model, images[a:b]))
+                os.replace(tmp, folder / f"{keys[i]}.npz")
+        logger.info("%s: %d new episodes in %s", desc, len(todo), folder)
+
+    def load(folder: Path, name: str) -> np.ndarray:
+        parts = []
+        for k in keys:
+            with np.load(folder / f"{k}.npz", allow_pickle=False) as z:
+                parts.append(z[name])
+        return np.concatenate(parts)
+
+    def tokens_and_pooled(model: Any, images: np.ndarray) -> dict[str, np.ndarray]:
+        t, p = encode_images(model, images, batch_size=batch_size)
+        return {"tokens": t, "pooled": p}
+
+    def stride16(model: Any, images: np.ndarray) -> dict[str, np.ndarray]:
+        return {"tokens": encode_map_tokens(model, images, 16, batch_size=batch_size)}
+
     tokens: dict[str, np.ndarray] = {}
     pooled: dict[str, np.ndarray] = {}
     for variant in sorted(set(token_variants) | set(pooled_variants)):
         for cam in cameras:
-            key = f"{variant}/{cam}"
-            folder = root / f"{variant}_{cam}"
-            folder.mkdir(parents=True, exist_ok=True)
-            todo = [i for i, k in enumerate(keys) if not (folder / f"{k}.npz").exists()]
-            if todo:
-                model = load_efficientnet_lite(variant)
-                images = getattr(d, cam)
-                with torch.inference_mode():
-                    for i in tqdm(todo, desc=f"cache {key}", disable=not progress, unit="episode"):
-                        a, b = bounds[i]
-                        t, p = encode_images(model, images[a:b], batch_size=batch_size)
-                        tmp = folder / f"{keys[i]}.tmp.npz"
-                        np.savez(tmp, tokens=t, pooled=p)
-                        os.replace(tmp, folder / f"{keys[i]}.npz")
-                logger.info("cached %s for %d new episodes in %s", key, len(todo), folder)
-            tok_parts, pool_parts = [], []
-            for k in keys:
-                with np.load(folder / f"{k}.npz", allow_pickle=False) as z:
-                    pool_parts.append(z["pooled"])
-                    if variant in token_variants and (token_cameras is None or cam in token_cameras):
-                        tok_parts.append(z["tokens"])
-            pooled[key] = np.concatenate(pool_parts)
-            if tok_parts:
-                tokens[key] = np.concatenate(tok_parts)
+            key, folder = f"{variant}/{cam}", root / f"{variant}_{cam}"
+            fill(folder, variant, cam, f"cache {key}", tokens_and_pooled)
+            pooled[key] = load(folder, "pooled")
+            if variant in token_variants and (token_cameras is None or cam in token_cameras):
+                tokens[key] = load(folder, "tokens")
+    tokens16: dict[str, np.ndarray] = {}
+    for variant in sorted(set(map16_variants)):
+        for cam in map16_cameras:
+            key, folder = f"{variant}/{cam}", root / f"{variant}-s16_{cam}"
+            fill(folder, variant, cam, f"cache {key} stride 16", stride16)
+            tokens16[key] = load(folder, "tokens")
     from policy.minilm import SentenceEncoder
 
     unique = sorted(set(d.instruction))
     emb = SentenceEncoder().encode(unique)
     lang = emb[[unique.index(s) for s in d.instruction]]
-    return FeatureCache(tokens, pooled, lang, root)
+    return FeatureCache(tokens, pooled, lang, root, tokens16)

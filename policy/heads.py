@@ -8,7 +8,7 @@ import dataclasses
 import torch
 from torch import nn
 
-from policy.backbone import TRUNK_CHANNELS, tokens_per_camera
+from policy.backbone import map_channels
 from policy.config import ModelConfig
 from policy.efficientnet_lite import HEAD_CHANNELS
 from policy.spatial import SpatialKeypointNet
@@ -51,11 +51,12 @@ class L1RegressionHead(nn.Module):
 
 def edge_feature_dim(cfg: ModelConfig) -> int:
     """Width of z_t: per edge camera the pooled 1280-d EfficientNet-Lite embedding, or (edge_feature
-    "map") its flattened stride-32 trunk map, concatenated over the cameras."""
+    "map" / "map16") its flattened stride-32 / stride-16 trunk map, concatenated over the cameras."""
     if not cfg.uses_edge_vision:
         return 0
-    if cfg.edge_feature == "map":
-        return TRUNK_CHANNELS[cfg.edge_encoder] * tokens_per_camera(cfg) * len(cfg.edge_cameras)
+    stride = cfg.edge_map_stride
+    if stride is not None:
+        return map_channels(cfg.edge_encoder, stride) * (cfg.image_size_px // stride) ** 2 * len(cfg.edge_cameras)
     return HEAD_CHANNELS * len(cfg.edge_cameras)
 
 

@@ -23,7 +23,7 @@ import numpy as np
 import torch
 
 from policy.checkpoint import load_checkpoint
-from policy.config import ModelConfig
+from policy.config import EDGE_MAP_STRIDES, ModelConfig
 from policy.efficientnet_lite import EfficientNetLite, trunk_tokens
 from policy.errors import ConfigError
 from policy.model import PolicyModel
@@ -108,10 +108,20 @@ class TokenCloudBackbone:
         return h.numpy().astype(np.float32)
 
 
+def edge_map_stride(feature: str) -> int:
+    """Output stride of the trunk map `feature`'s z_t is read from (the pooled embedding: 32)."""
+    return EDGE_MAP_STRIDES.get(feature, 32)
+
+
 def edge_embedding(encoder: EfficientNetLite, trunk_maps: torch.Tensor, feature: str) -> torch.Tensor:
-    """z_t rows of (N, C, h, w) trunk maps, fp16-rounded as in the training cache: the pooled
-    1280-d embedding, or (feature "map") the map's (h·w, C) tokens flattened."""
-    if feature == "map":
+    """z_t rows of (N, C, h, w) trunk maps at `edge_map_stride(feature)`, fp16-rounded as in the
+    training cache: the pooled 1280-d embedding, or (features "map" / "map16") the map's (h·w, C)
+    tokens flattened."""
+    want = encoder.stride_channels(edge_map_stride(feature))
+    if trunk_maps.shape[1] != want:
+        raise ConfigError(f"edge feature {feature!r} reads the stride-{edge_map_stride(feature)} map "
+                          f"({want} channels), got {trunk_maps.shape[1]} channels")
+    if feature in EDGE_MAP_STRIDES:
         return trunk_tokens(trunk_maps).float().reshape(len(trunk_maps), -1)
     return encoder.pooled(trunk_maps).half().float()
 
@@ -163,7 +173,9 @@ class EdgePolicy:
                 _check_image(cam, images[cam], self.cfg.image_size_px, batched=False)
                 batch.append(images[cam])
             x = self.encoder.preprocess(torch.from_numpy(np.ascontiguousarray(np.stack(batch))))
-            z = edge_embedding(self.encoder, self.encoder.trunk(x), self.cfg.edge_feature).reshape(1, -1)
+            stride = edge_map_stride(self.cfg.edge_feature)
+            z = edge_embedding(self.encoder, self.encoder.trunk_maps(x, (stride,))[stride],
+                               self.cfg.edge_feature).reshape(1, -1)
             if self.cfg.edge_keypoints:
                 kp_images = np.stack([images[c] for c in self.cfg.edge_keypoint_cameras])
                 z = self.model.edge_z(z, torch.from_numpy(np.ascontiguousarray(kp_images))[None])

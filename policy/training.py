@@ -119,9 +119,12 @@ def prepare_data(demos: DemoArraysLike, model_cfgs: list[ModelConfig], holdout_e
     pooled_variants = sorted({m.edge_encoder for m in model_cfgs if m.uses_edge_vision})
     cameras = sorted({c for m in model_cfgs for c in m.backbone_cameras}
                      | {c for m in model_cfgs if m.uses_edge_vision for c in m.edge_cameras})
+    map16_cfgs = [m for m in model_cfgs if m.uses_edge_vision and m.edge_feature == "map16"]
     cache = build_cache(demos, token_variants, pooled_variants, cameras=cameras, root=cache_root,
                         progress=progress, token_cameras=sorted({c for m in model_cfgs for c in m.backbone_cameras}
-                                                                | {c for m in edge_map_cfgs for c in m.edge_cameras}))
+                                                                | {c for m in edge_map_cfgs for c in m.edge_cameras}),
+                        map16_variants=sorted({m.edge_encoder for m in map16_cfgs}),
+                        map16_cameras=sorted({c for m in map16_cfgs for c in m.edge_cameras}))
     n_ep = len(index.start)
     held = holdout_episodes(list(demos.task_id)[:n_ep], [int(s) for s in demos.seed][:n_ep], holdout_every)
     train_frames = np.flatnonzero(~held[index.episode])

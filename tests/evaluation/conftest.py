@@ -33,6 +33,10 @@ def tiny_checkpoints(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path
     # z_t from the pooled embeddings instead of the flattened trunk maps (the preset before the sixth session)
     s2p = dataclasses.replace(s2, model=dataclasses.replace(s2.model, edge_feature="pooled"))
     Trainer(s2p, data, root / "cloudedge_pooled", init_from=root / "single_path").run(progress=False)
+    # z_t from the stride-16 maps (a 4x finer grid than the trunk's last map)
+    s2m = dataclasses.replace(s2, model=dataclasses.replace(s2.model, edge_feature="map16"))
+    mdata = prepare_data(demos, [s1.model, s2m.model], 2, cache_root=root / "cache", progress=False)
+    Trainer(s2m, mdata, root / "cloudedge_map16", init_from=root / "single_path").run(progress=False)
     # the vision head's trainable keypoint pathway on the raw edge images
     s2k = dataclasses.replace(s2, model=dataclasses.replace(s2.model, edge_keypoints=4))
     Trainer(s2k, data, root / "cloudedge_edge_keypoints", init_from=root / "single_path").run(progress=False)
@@ -44,5 +48,5 @@ def tiny_checkpoints(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path
     Trainer(s2s, sdata, root / "cloudedge_spatial", init_from=root / "single_path_spatial").run(progress=False)
     return {"single_path": root / "single_path", "cloudedge": root / "cloudedge",
             "cloudedge_agentview": root / "cloudedge_agentview", "cloudedge_pooled": root / "cloudedge_pooled",
-            "cloudedge_spatial": root / "cloudedge_spatial",
+            "cloudedge_spatial": root / "cloudedge_spatial", "cloudedge_map16": root / "cloudedge_map16",
             "cloudedge_edge_keypoints": root / "cloudedge_edge_keypoints", "root": root}

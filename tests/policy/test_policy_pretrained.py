@@ -108,3 +108,31 @@ def test_padding_before_the_expand_conv_changes_no_bit(size: int, fold: bool) ->
             b.pad_before_expand = False
         plain = model.trunk(x)
     assert torch.equal(fast, plain)
+
+
+def test_trunk_maps_are_the_trunks_stages_bit_for_bit(lite0) -> None:
+    """`trunk_maps` runs the same blocks as `trunk`: its stride-32 map is `trunk`'s, and the
+    stride-16 map it collects on the way is what a stride-16-only pass (the edge's "map16") gives."""
+    from policy.errors import ConfigError
+
+    x = torch.randn(3, 3, 128, 128).contiguous(memory_format=torch.channels_last)
+    with torch.inference_mode():
+        full = lite0.trunk(x).clone()
+        both = lite0.trunk_maps(x, (16, 32))
+        only16 = lite0.trunk_maps(x, (16,))
+    assert torch.equal(both[32], full)
+    assert both[16].shape == (3, 112, 8, 8) and set(only16) == {16}
+    assert torch.equal(only16[16], both[16])
+    assert lite0.map_strides == (2, 4, 8, 16, 32)
+    with pytest.raises(ConfigError, match=r"stride 64 .*valid: \[2, 4, 8, 16, 32\]"):
+        lite0.trunk_maps(x, (64,))
+
+
+@pytest.mark.parametrize("variant", ["lite0", "lite1", "lite2"])
+def test_the_map_channel_table_is_the_trunks(variant: str) -> None:
+    """policy.backbone.map_channels sizes z_t and the backbone's token projection without loading
+    a trunk; it must say what the shipped weights build."""
+    from policy.backbone import map_channels
+
+    model = load_efficientnet_lite(variant)
+    assert [map_channels(variant, s) for s in (16, 32)] == [model.stride_channels(s) for s in (16, 32)]
