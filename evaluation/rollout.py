@@ -32,7 +32,7 @@ from evaluation.grasp import GraspMonitor
 from evaluation.methods import MethodSpec
 from evaluation.weights_id import checkpoint_id
 from policy.efficientnet_lite import trunk_tokens
-from policy.inference import edge_embedding, edge_map_stride
+from policy.inference import edge_embedding, edge_map_strides
 from sim.env import OBS_IMAGE_KEYS  # the camera keys a CameraFrame can render
 
 logger = logging.getLogger(__name__)
@@ -152,9 +152,9 @@ class PolicyRunner:
         in the training cache)."""
         cams = list(self.cfg.backbone_cameras)
         imgs = np.stack([f[c] for f in frames for c in cams])  # (N·n_cam, H, W, 3)
-        # the edge's z_t reads the trunk map at its own stride (16 for "map16"): collect it on the way
-        estride = edge_map_stride(self.cfg.edge_feature) if self.edge is not None else 32
-        strides = tuple(sorted({32, estride})) if self.edge is self.trunk else (32,)
+        # the edge's z_t reads the trunk maps at its own strides (16 for "map16"): collect them on the way
+        estrides = edge_map_strides(self.cfg.edge_feature) if self.edge is not None else ()
+        strides = tuple(sorted({32, *estrides})) if self.edge is self.trunk else (32,)
         all_maps = self.trunk.trunk_maps(_channels_last(self.trunk.preprocess(torch.from_numpy(imgs))), strides)
         maps = all_maps[32]
         n, nc = len(frames), len(cams)
@@ -167,13 +167,12 @@ class PolicyRunner:
             ecams = list(self.cfg.edge_cameras)
             shared = [c for c in ecams if self.edge is self.trunk and c in cams]
             own = [c for c in ecams if c not in shared]
-            per_cam: dict[str, torch.Tensor] = {c: all_maps[estride][[i * nc + cams.index(c) for i in range(n)]]
-                                                for c in shared}
+            per_cam: dict[str, dict[int, torch.Tensor]] = {
+                c: {st: all_maps[st][[i * nc + cams.index(c) for i in range(n)]] for st in estrides} for c in shared}
             if own:
                 eimgs = np.stack([f[c] for c in own for f in frames])  # camera-major: (n_own·N, H, W, 3)
-                emaps = self.edge.trunk_maps(_channels_last(self.edge.preprocess(torch.from_numpy(eimgs))),
-                                             (estride,))[estride]
-                per_cam.update({c: emaps[j * n:(j + 1) * n] for j, c in enumerate(own)})
+                emaps = self.edge.trunk_maps(_channels_last(self.edge.preprocess(torch.from_numpy(eimgs))), estrides)
+                per_cam.update({c: {st: m[j * n:(j + 1) * n] for st, m in emaps.items()} for j, c in enumerate(own)})
             z = torch.cat([edge_embedding(self.edge, per_cam[c], self.cfg.edge_feature) for c in ecams], dim=1)
             if self.cfg.edge_keypoints:  # + the head's trainable keypoints of the current edge images
                 kcams = self.cfg.edge_keypoint_cameras

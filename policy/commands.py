@@ -67,7 +67,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--edge-feature", default=None, choices=EDGE_FEATURES,
                    help="override what z_t keeps of each edge camera: the pooled 1280-d embedding, the "
                         "flattened stride-32 trunk map ('map', the cloudedge preset's; keeps where things are), or "
-                        "the flattened stride-16 map of the stage before it ('map16': a 4x finer grid, 112 channels)")
+                        "the flattened stride-16 map of the stage before it ('map16': a 4x finer grid, 112 channels), or "
+                        "both ('map16+32')")
     p.add_argument("--threads", type=int, default=1,
                    help="torch CPU threads (default 1: on this shared 2-core box 1 thread ran 2.5-3.5x "
                         "faster per step than 2 under load)")

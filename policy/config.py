@@ -31,9 +31,11 @@ ENCODERS: tuple[str, ...] = ("lite0", "lite1", "lite2")
 HEADS: tuple[str, ...] = ("single", "vision")
 # what z_t keeps of each edge camera's encoder output: the pooled 1280-d head embedding, the
 # stride-32 trunk map flattened (Lite0 at 128²: 4×4×320 = 5120-d; keeps where things are), or the
-# stride-16 map of the stage before it, flattened ("map16", Lite0: 8×8×112 = 7168-d, a 4× finer grid)
-EDGE_FEATURES: tuple[str, ...] = ("pooled", "map", "map16")
-EDGE_MAP_STRIDES: dict[str, int] = {"map": 32, "map16": 16}  # output stride of each map feature
+# stride-16 map of the stage before it, flattened ("map16", Lite0: 8×8×112 = 7168-d, a 4× finer grid),
+# or both maps ("map16+32", 12 288-d per camera: the fine grid and the last stage's wider channels)
+EDGE_FEATURES: tuple[str, ...] = ("pooled", "map", "map16", "map16+32")
+# the output strides of the maps each map feature flattens, in z_t's order (per camera)
+EDGE_MAP_STRIDES: dict[str, tuple[int, ...]] = {"map": (32,), "map16": (16,), "map16+32": (16, 32)}
 STAGES: tuple[str, ...] = ("single", "dualpath")
 LOSS_PATHS: tuple[str, ...] = ("both", "fresh", "stale")
 
@@ -145,9 +147,10 @@ class ModelConfig:
         return self.head == "vision" and self.edge_encoder != "none" and bool(self.edge_cameras)
 
     @property
-    def edge_map_stride(self) -> int | None:
-        """Output stride of the trunk map z_t flattens (32 for "map", 16 for "map16"); None: pooled."""
-        return EDGE_MAP_STRIDES.get(self.edge_feature)
+    def edge_map_strides(self) -> tuple[int, ...]:
+        """Output strides of the trunk maps z_t flattens per edge camera ((32,) for "map", (16,) for
+        "map16", (16, 32) for "map16+32"); () for the pooled embedding."""
+        return EDGE_MAP_STRIDES.get(self.edge_feature, ())
 
 
 @dataclass(frozen=True)

@@ -21,6 +21,7 @@ from typing import Any, Protocol
 
 import numpy as np
 
+from policy.config import EDGE_MAP_STRIDES
 from policy.errors import DemoDataError
 
 logger = logging.getLogger(__name__)
@@ -126,16 +127,17 @@ class FeatureCache:
     def edge_features(self, variant: str, cameras: Sequence[str], frames: np.ndarray,
                       feature: str = "pooled") -> np.ndarray:
         """(B, n_cam·1280) float32 z_t of the given frames; `feature` "map": each camera's trunk
-        tokens flattened, (B, n_cam·P·C); "map16": its stride-16 tokens flattened (ModelConfig.edge_feature)."""
-        if feature == "map16":
-            missing = [c for c in cameras if f"{variant}/{c}" not in self.tokens16]
+        tokens flattened, (B, n_cam·P·C); "map16": its stride-16 tokens; "map16+32": both, per camera
+        in that order (ModelConfig.edge_feature, policy.config.EDGE_MAP_STRIDES)."""
+        strides = EDGE_MAP_STRIDES.get(feature, ())
+        if strides:
+            tables = {16: self.tokens16, 32: self.tokens}
+            missing = [(c, st) for c in cameras for st in strides if f"{variant}/{c}" not in tables[st]]
             if missing:
-                raise DemoDataError(f"edge feature 'map16': the cache holds no stride-16 {variant} maps of {missing}")
-            return np.concatenate([self.tokens16[f"{variant}/{c}"][frames].reshape(len(frames), -1) for c in cameras],
-                                  axis=1).astype(np.float32)
-        if feature == "map":
-            return np.concatenate([self.tokens[f"{variant}/{c}"][frames].reshape(len(frames), -1) for c in cameras],
-                                  axis=1).astype(np.float32)
+                raise DemoDataError(f"edge feature {feature!r}: the cache holds no {variant} maps of "
+                                    + ", ".join(f"{c} at stride {st}" for c, st in missing))
+            return np.concatenate([tables[st][f"{variant}/{c}"][frames].reshape(len(frames), -1)
+                                   for c in cameras for st in strides], axis=1).astype(np.float32)
         return np.concatenate([self.pooled[f"{variant}/{c}"][frames] for c in cameras], axis=1).astype(np.float32)
 
 

@@ -51,12 +51,12 @@ class L1RegressionHead(nn.Module):
 
 def edge_feature_dim(cfg: ModelConfig) -> int:
     """Width of z_t: per edge camera the pooled 1280-d EfficientNet-Lite embedding, or (edge_feature
-    "map" / "map16") its flattened stride-32 / stride-16 trunk map, concatenated over the cameras."""
+    "map" / "map16" / "map16+32") its flattened trunk map(s), concatenated over the cameras."""
     if not cfg.uses_edge_vision:
         return 0
-    stride = cfg.edge_map_stride
-    if stride is not None:
-        return map_channels(cfg.edge_encoder, stride) * (cfg.image_size_px // stride) ** 2 * len(cfg.edge_cameras)
+    if cfg.edge_map_strides:
+        per_cam = sum(map_channels(cfg.edge_encoder, s) * (cfg.image_size_px // s) ** 2 for s in cfg.edge_map_strides)
+        return per_cam * len(cfg.edge_cameras)
     return HEAD_CHANNELS * len(cfg.edge_cameras)
 
 

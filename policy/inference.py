@@ -108,22 +108,24 @@ class TokenCloudBackbone:
         return h.numpy().astype(np.float32)
 
 
-def edge_map_stride(feature: str) -> int:
-    """Output stride of the trunk map `feature`'s z_t is read from (the pooled embedding: 32)."""
-    return EDGE_MAP_STRIDES.get(feature, 32)
+def edge_map_strides(feature: str) -> tuple[int, ...]:
+    """Output strides of the trunk maps `feature`'s z_t is read from (the pooled embedding: (32,))."""
+    return EDGE_MAP_STRIDES.get(feature, (32,))
 
 
-def edge_embedding(encoder: EfficientNetLite, trunk_maps: torch.Tensor, feature: str) -> torch.Tensor:
-    """z_t rows of (N, C, h, w) trunk maps at `edge_map_stride(feature)`, fp16-rounded as in the
-    training cache: the pooled 1280-d embedding, or (features "map" / "map16") the map's (h·w, C)
-    tokens flattened."""
-    want = encoder.stride_channels(edge_map_stride(feature))
-    if trunk_maps.shape[1] != want:
-        raise ConfigError(f"edge feature {feature!r} reads the stride-{edge_map_stride(feature)} map "
-                          f"({want} channels), got {trunk_maps.shape[1]} channels")
+def edge_embedding(encoder: EfficientNetLite, trunk_maps: Mapping[int, torch.Tensor], feature: str) -> torch.Tensor:
+    """z_t rows of one camera's {stride: (N, C, h, w) trunk map} (`edge_map_strides(feature)`),
+    fp16-rounded as in the training cache: the pooled 1280-d embedding of the stride-32 map, or (the
+    map features) each map's (h·w, C) tokens flattened, concatenated in the feature's stride order."""
+    for s in edge_map_strides(feature):
+        if s not in trunk_maps or trunk_maps[s].shape[1] != encoder.stride_channels(s):
+            raise ConfigError(f"edge feature {feature!r} reads the stride-{s} map "
+                              f"({encoder.stride_channels(s)} channels); given "
+                              f"{ {k: v.shape[1] for k, v in trunk_maps.items()} }")
     if feature in EDGE_MAP_STRIDES:
-        return trunk_tokens(trunk_maps).float().reshape(len(trunk_maps), -1)
-    return encoder.pooled(trunk_maps).half().float()
+        return torch.cat([trunk_tokens(trunk_maps[s]).float().reshape(len(trunk_maps[s]), -1)
+                          for s in edge_map_strides(feature)], dim=1)
+    return encoder.pooled(trunk_maps[32]).half().float()
 
 
 class EdgePolicy:
@@ -173,9 +175,9 @@ class EdgePolicy:
                 _check_image(cam, images[cam], self.cfg.image_size_px, batched=False)
                 batch.append(images[cam])
             x = self.encoder.preprocess(torch.from_numpy(np.ascontiguousarray(np.stack(batch))))
-            stride = edge_map_stride(self.cfg.edge_feature)
-            z = edge_embedding(self.encoder, self.encoder.trunk_maps(x, (stride,))[stride],
-                               self.cfg.edge_feature).reshape(1, -1)
+            maps = self.encoder.trunk_maps(x, edge_map_strides(self.cfg.edge_feature))
+            # one row per camera → the cameras' z concatenated, as in the cache
+            z = edge_embedding(self.encoder, maps, self.cfg.edge_feature).reshape(1, -1)
             if self.cfg.edge_keypoints:
                 kp_images = np.stack([images[c] for c in self.cfg.edge_keypoint_cameras])
                 z = self.model.edge_z(z, torch.from_numpy(np.ascontiguousarray(kp_images))[None])

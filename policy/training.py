@@ -114,12 +114,12 @@ def prepare_data(demos: DemoArraysLike, model_cfgs: list[ModelConfig], holdout_e
     demos ≈ 7.5 GB); a caller that then drops its own reference frees them, so two trainings fit
     side by side."""
     index = EpisodeIndex.from_arrays(demos.episode, demos.step)
-    edge_map_cfgs = [m for m in model_cfgs if m.uses_edge_vision and m.edge_feature == "map"]  # z_t from tokens
+    edge_map_cfgs = [m for m in model_cfgs if m.uses_edge_vision and 32 in m.edge_map_strides]  # z_t from tokens
     token_variants = sorted({m.image_trunk for m in model_cfgs} | {m.edge_encoder for m in edge_map_cfgs})
     pooled_variants = sorted({m.edge_encoder for m in model_cfgs if m.uses_edge_vision})
     cameras = sorted({c for m in model_cfgs for c in m.backbone_cameras}
                      | {c for m in model_cfgs if m.uses_edge_vision for c in m.edge_cameras})
-    map16_cfgs = [m for m in model_cfgs if m.uses_edge_vision and m.edge_feature == "map16"]
+    map16_cfgs = [m for m in model_cfgs if m.uses_edge_vision and 16 in m.edge_map_strides]
     cache = build_cache(demos, token_variants, pooled_variants, cameras=cameras, root=cache_root,
                         progress=progress, token_cameras=sorted({c for m in model_cfgs for c in m.backbone_cameras}
                                                                 | {c for m in edge_map_cfgs for c in m.edge_cameras}),

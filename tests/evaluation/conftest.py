@@ -37,6 +37,10 @@ def tiny_checkpoints(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path
     s2m = dataclasses.replace(s2, model=dataclasses.replace(s2.model, edge_feature="map16"))
     mdata = prepare_data(demos, [s1.model, s2m.model], 2, cache_root=root / "cache", progress=False)
     Trainer(s2m, mdata, root / "cloudedge_map16", init_from=root / "single_path").run(progress=False)
+    # ... and both maps of each camera (the agentview's from the backbone's own trunk pass)
+    s2b = dataclasses.replace(s2, model=dataclasses.replace(s2.model, edge_feature="map16+32"))
+    bdata = prepare_data(demos, [s1.model, s2b.model], 2, cache_root=root / "cache", progress=False)
+    Trainer(s2b, bdata, root / "cloudedge_map16_32", init_from=root / "single_path").run(progress=False)
     # the vision head's trainable keypoint pathway on the raw edge images
     s2k = dataclasses.replace(s2, model=dataclasses.replace(s2.model, edge_keypoints=4))
     Trainer(s2k, data, root / "cloudedge_edge_keypoints", init_from=root / "single_path").run(progress=False)
@@ -49,4 +53,5 @@ def tiny_checkpoints(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path
     return {"single_path": root / "single_path", "cloudedge": root / "cloudedge",
             "cloudedge_agentview": root / "cloudedge_agentview", "cloudedge_pooled": root / "cloudedge_pooled",
             "cloudedge_spatial": root / "cloudedge_spatial", "cloudedge_map16": root / "cloudedge_map16",
+            "cloudedge_map16_32": root / "cloudedge_map16_32",
             "cloudedge_edge_keypoints": root / "cloudedge_edge_keypoints", "root": root}

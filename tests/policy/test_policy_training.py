@@ -117,21 +117,22 @@ def test_stage2_dual_path_round_trip_gives_identical_actions(data, stage1, tmp_p
     np.testing.assert_array_equal(single.act_single(h[0]), single.act(h[0], None, None, None))
 
 
-def test_map16_edge_feature_trains_from_stride16_maps_and_serves_the_same_z(stage1, synthetic_demos,
-                                                                            policy_cache_root, tmp_path) -> None:
-    """z_t "map16": the cache holds every edge camera's stride-16 tokens, the head is sized for
-    them, and the edge process (its own trunk pass on live images) feeds the head the z it was
-    trained on."""
-    model = dataclasses.replace(preset("cloudedge").model, edge_feature="map16")
+@pytest.mark.parametrize("feature,width", [("map16", 64 * 112), ("map16+32", 64 * 112 + 16 * 320)])
+def test_map16_edge_features_train_from_stride16_maps_and_serve_the_same_z(stage1, synthetic_demos, policy_cache_root,
+                                                                          tmp_path, feature, width) -> None:
+    """z_t "map16" (and "map16+32"): the cache holds every edge camera's stride-16 tokens (and its
+    stride-32 ones), the head is sized for them, and the edge process (its own trunk pass on live
+    images) feeds the head the z it was trained on."""
+    model = dataclasses.replace(preset("cloudedge").model, edge_feature=feature)
     d = prepare_data(synthetic_demos, [preset("single_path").model, model], holdout_every=3,
                      cache_root=policy_cache_root, progress=False)
     n = len(synthetic_demos.actions)
     assert {k: v.shape for k, v in d.cache.tokens16.items()} == {"lite0/agentview": (n, 64, 112),
                                                                   "lite0/wrist": (n, 64, 112)}
-    assert "lite0/wrist" not in d.cache.tokens  # the stride-32 wrist map is not read
+    assert ("lite0/wrist" in d.cache.tokens) == (feature == "map16+32")  # the stride-32 wrist map only if read
     cfg = dataclasses.replace(preset("cloudedge"), model=model, steps=3, ema_decay=0.0, **STEPS)
     trainer = Trainer(cfg, d, tmp_path / "m16", init_from=stage1)
-    assert trainer.model.head.z_proj[1].in_features == 2 * 64 * 112
+    assert trainer.model.head.z_proj[1].in_features == 2 * width
     trainer.run(progress=False)
     trained = trainer.model.eval()
     edge = load_edge_policy(tmp_path / "m16")
@@ -140,14 +141,14 @@ def test_map16_edge_feature_trains_from_stride16_maps_and_serves_the_same_z(stag
     h = backbone.encode({"agentview": sd.agentview[[9]]}, [sd.instruction[0]], sd.proprio[[9]])
     got = edge.act(h[0], sd.agentview[9], sd.wrist[9], sd.proprio[9])
     with torch.inference_mode():
-        z = torch.from_numpy(d.cache.edge_features("lite0", model.edge_cameras, np.array([9]), "map16"))
-        assert z.shape == (1, 2 * 64 * 112)
+        z = torch.from_numpy(d.cache.edge_features("lite0", model.edge_cameras, np.array([9]), feature))
+        assert z.shape == (1, 2 * width)
         ref = trained.denormalize_actions(trained.act(torch.from_numpy(h), z, None))[0].numpy()
     np.testing.assert_allclose(got, ref, atol=1e-5)
-    with pytest.raises(DemoDataError, match="stride-16"):
+    with pytest.raises(DemoDataError, match="wrist at stride 16"):
         data_without = prepare_data(synthetic_demos, [preset("single_path").model], holdout_every=3,
                                     cache_root=policy_cache_root, progress=False)
-        data_without.cache.edge_features("lite0", ("wrist",), np.array([0]), "map16")
+        data_without.cache.edge_features("lite0", ("wrist",), np.array([0]), feature)
 
 
 def test_mismatched_config_or_shape_fails_naming_the_field(stage1, tmp_path) -> None:
