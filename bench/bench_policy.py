@@ -7,6 +7,8 @@ Usage: .venv/bin/python bench/bench_policy.py [--checkpoint checkpoints/cloudedg
 Without a trained checkpoint (--untrained) it times a freshly initialised model of the same config.
 --vs-unfolded also times the edge step with the encoder's BatchNorms left unfolded (the module as
 shipped by its weights), interleaved iteration by iteration with the folded one, and reports the ratio.
+--vs-checkpoint DIR times DIR's edge step interleaved with --checkpoint's (e.g. another edge
+feature: "map16" stops both trunk passes at stride 16) and reports DIR's p50 over --checkpoint's.
 """
 
 from __future__ import annotations
@@ -64,8 +66,12 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--vs-unfolded", action="store_true",
                     help="also time the edge step with an unfolded-BatchNorm encoder, interleaved, "
                          "and report the ratio")
+    ap.add_argument("--vs-checkpoint", default=None, metavar="DIR",
+                    help="also time DIR's edge step, interleaved with --checkpoint's, and report the ratio")
     ap.add_argument("--json", action="store_true", help="machine-readable output")
     args = ap.parse_args(argv)
+    if args.vs_checkpoint and (args.vs_unfolded or args.untrained):
+        ap.error("--vs-checkpoint times two checkpoints: not with --vs-unfolded or --untrained")
 
     import torch
 
@@ -99,8 +105,14 @@ def main(argv: list[str] | None = None) -> int:
                            max(50, args.iters // 3))
     torch.set_num_threads(args.threads)
     h16 = h[0].astype(np.float16)  # as it arrives over the wire
-    unfolded_stats = None
-    if args.vs_unfolded and edge.encoder is not None:
+    unfolded_stats = other_stats = None
+    if args.vs_checkpoint:
+        other = load_edge_policy(args.vs_checkpoint)
+        if other.cfg.d_model != edge.cfg.d_model or other.cfg.n_action_tokens != edge.cfg.n_action_tokens:
+            ap.error(f"--vs-checkpoint {args.vs_checkpoint}: its features are not --checkpoint's shape")
+        edge_stats, other_stats = _time_interleaved(
+            [lambda: edge.act(h16, av, wr, proprio), lambda: other.act(h16, av, wr, proprio)], args.iters)
+    elif args.vs_unfolded and edge.encoder is not None:
         import copy
 
         from policy.efficientnet_lite import load_efficientnet_lite
@@ -129,6 +141,9 @@ def main(argv: list[str] | None = None) -> int:
               "edge_head_only": head_stats and {"threads": args.threads, **head_stats},
               "edge_step_unfolded": unfolded_stats and {"threads": args.threads, **unfolded_stats},
               "unfolded_over_folded_p50": unfolded_stats and round(unfolded_stats["p50_ms"] / edge_stats["p50_ms"], 3),
+              "vs_checkpoint": other_stats and {"source": args.vs_checkpoint, "edge_feature": other.cfg.edge_feature,
+                                                "threads": args.threads, **other_stats,
+                                                "p50_over_checkpoint": round(other_stats["p50_ms"] / edge_stats["p50_ms"], 3)},
               "backbone_step": {"threads": args.backbone_threads, **backbone_stats},
               "feature_shape": list(backbone.feature_shape)}
     if args.json:
@@ -141,6 +156,10 @@ def main(argv: list[str] | None = None) -> int:
         if unfolded_stats:
             print(f"  unfolded BatchNorm (interleaved) p50 {unfolded_stats['p50_ms']} ms "
                   f"p95 {unfolded_stats['p95_ms']} ms → folded is {result['unfolded_over_folded_p50']}× faster at p50")
+        if other_stats:
+            v = result["vs_checkpoint"]
+            print(f"  {args.vs_checkpoint} (edge feature {v['edge_feature']}, interleaved) p50 {v['p50_ms']} ms "
+                  f"p95 {v['p95_ms']} ms → {v['p50_over_checkpoint']}× --checkpoint's p50")
         if head_stats:
             print(f"  head only p50 {head_stats['p50_ms']} ms p95 {head_stats['p95_ms']} ms")
         print(f"  backbone step ({args.backbone_threads} threads) p50 {b['p50_ms']} ms p95 {b['p95_ms']} ms")
