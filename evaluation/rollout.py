@@ -32,7 +32,7 @@ from evaluation.grasp import GraspMonitor
 from evaluation.methods import MethodSpec
 from evaluation.weights_id import checkpoint_id
 from policy.efficientnet_lite import trunk_tokens
-from policy.inference import edge_embedding, edge_map_strides
+from policy.inference import edge_embedding, edge_trunk_strides
 from sim.env import OBS_IMAGE_KEYS  # the camera keys a CameraFrame can render
 
 logger = logging.getLogger(__name__)
@@ -153,7 +153,7 @@ class PolicyRunner:
         cams = list(self.cfg.backbone_cameras)
         imgs = np.stack([f[c] for f in frames for c in cams])  # (N·n_cam, H, W, 3)
         # the edge's z_t reads the trunk maps at its own strides (16 for "map16"): collect them on the way
-        estrides = edge_map_strides(self.cfg.edge_feature) if self.edge is not None else ()
+        estrides = edge_trunk_strides(self.cfg.edge_feature) if self.edge is not None else ()
         strides = tuple(sorted({32, *estrides})) if self.edge is self.trunk else (32,)
         all_maps = self.trunk.trunk_maps(_channels_last(self.trunk.preprocess(torch.from_numpy(imgs))), strides)
         maps = all_maps[32]

@@ -2,8 +2,9 @@
 
 Everything frozen is computed once per demo set: EfficientNet-Lite last-stage tokens of every
 backbone camera frame (N, P, C) fp16, pooled 1280-d embeddings for the edge encoder (N, 1280) fp16,
-stride-16 map tokens (N, 64, C16) fp16 for an edge whose z_t is "map16", and the MiniLM embedding of every episode's instruction (E, 384).  Training then only runs the
-small trainable transformer and heads.  Location: $CLOUDEDGE_CACHE, else data/cache/policy.
+stride-16 map tokens (N, P16, C16) fp16 for an edge whose z_t reads them ("map16", "map16+32"), and
+the MiniLM embedding of every episode's instruction (E, 384).  Training then only runs the small
+trainable transformer and heads.  Location: $CLOUDEDGE_CACHE, else data/cache/policy.
 Entries are per episode, keyed by a hash of the episode, so a growing demo set only encodes
 its new episodes.
 """
@@ -153,7 +154,7 @@ def build_cache(d: DemoArraysLike, token_variants: Sequence[str], pooled_variant
     `cameras`) limits which cameras' tokens are loaded into memory — an edge-only camera needs just
     its pooled embedding (the wrist tokens of 76.5k frames would be 0.8 GB).  `map16_variants` ×
     `map16_cameras`: also the stride-16 map tokens (folder `<variant>-s16_<camera>`; 1.1 GB per
-    camera for 76.5k Lite0 frames), for edge heads whose z_t is "map16"."""
+    camera for 76.5k Lite0 frames), for edge heads whose z_t reads them ("map16", "map16+32")."""
     import torch
     from tqdm import tqdm
 
@@ -164,6 +165,7 @@ def build_cache(d: DemoArraysLike, token_variants: Sequence[str], pooled_variant
     starts = np.flatnonzero(np.r_[True, d.episode[1:] != d.episode[:-1]])
     bounds = list(zip(starts, np.r_[starts[1:], len(d.episode)]))
     keys = [episode_key(d, int(d.episode[a]), np.arange(a, b)) for a, b in bounds]
+
     def fill(folder: Path, variant: str, cam: str, desc: str,
              encode: Callable[[Any, np.ndarray], dict[str, np.ndarray]]) -> None:
         """Encode and store every episode whose entry `folder` lacks (written atomically)."""

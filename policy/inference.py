@@ -108,23 +108,24 @@ class TokenCloudBackbone:
         return h.numpy().astype(np.float32)
 
 
-def edge_map_strides(feature: str) -> tuple[int, ...]:
-    """Output strides of the trunk maps `feature`'s z_t is read from (the pooled embedding: (32,))."""
+def edge_trunk_strides(feature: str) -> tuple[int, ...]:
+    """Output strides of the trunk maps the edge computes for `feature` (the pooled embedding reads the
+    stride-32 map: (32,); ModelConfig.edge_map_strides is () for it, since z_t flattens no map)."""
     return EDGE_MAP_STRIDES.get(feature, (32,))
 
 
 def edge_embedding(encoder: EfficientNetLite, trunk_maps: Mapping[int, torch.Tensor], feature: str) -> torch.Tensor:
-    """z_t rows of one camera's {stride: (N, C, h, w) trunk map} (`edge_map_strides(feature)`),
+    """z_t rows of one camera's {stride: (N, C, h, w) trunk map} (`edge_trunk_strides(feature)`),
     fp16-rounded as in the training cache: the pooled 1280-d embedding of the stride-32 map, or (the
     map features) each map's (h·w, C) tokens flattened, concatenated in the feature's stride order."""
-    for s in edge_map_strides(feature):
+    for s in edge_trunk_strides(feature):
         if s not in trunk_maps or trunk_maps[s].shape[1] != encoder.stride_channels(s):
             raise ConfigError(f"edge feature {feature!r} reads the stride-{s} map "
                               f"({encoder.stride_channels(s)} channels); given "
                               f"{ {k: v.shape[1] for k, v in trunk_maps.items()} }")
     if feature in EDGE_MAP_STRIDES:
         return torch.cat([trunk_tokens(trunk_maps[s]).float().reshape(len(trunk_maps[s]), -1)
-                          for s in edge_map_strides(feature)], dim=1)
+                          for s in edge_trunk_strides(feature)], dim=1)
     return encoder.pooled(trunk_maps[32]).half().float()
 
 
@@ -175,7 +176,7 @@ class EdgePolicy:
                 _check_image(cam, images[cam], self.cfg.image_size_px, batched=False)
                 batch.append(images[cam])
             x = self.encoder.preprocess(torch.from_numpy(np.ascontiguousarray(np.stack(batch))))
-            maps = self.encoder.trunk_maps(x, edge_map_strides(self.cfg.edge_feature))
+            maps = self.encoder.trunk_maps(x, edge_trunk_strides(self.cfg.edge_feature))
             # one row per camera → the cameras' z concatenated, as in the cache
             z = edge_embedding(self.encoder, maps, self.cfg.edge_feature).reshape(1, -1)
             if self.cfg.edge_keypoints:

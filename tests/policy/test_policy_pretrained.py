@@ -136,3 +136,17 @@ def test_the_map_channel_table_is_the_trunks(variant: str) -> None:
 
     model = load_efficientnet_lite(variant)
     assert [map_channels(variant, s) for s in (16, 32)] == [model.stride_channels(s) for s in (16, 32)]
+
+
+def test_edge_embedding_names_the_map_a_feature_reads(lite0) -> None:
+    from policy.errors import ConfigError
+    from policy.inference import edge_embedding, edge_trunk_strides
+
+    x = torch.randn(2, 3, 128, 128)
+    with torch.inference_mode():
+        maps = lite0.trunk_maps(x, (16, 32))
+        assert edge_embedding(lite0, maps, "map16+32").shape == (2, 64 * 112 + 16 * 320)
+        assert edge_embedding(lite0, maps, "pooled").shape == (2, 1280)
+        with pytest.raises(ConfigError, match="stride-16 map"):
+            edge_embedding(lite0, {32: maps[32]}, "map16")
+    assert edge_trunk_strides("pooled") == (32,) and edge_trunk_strides("map16+32") == (16, 32)
