@@ -117,6 +117,14 @@ def test_stage2_dual_path_round_trip_gives_identical_actions(data, stage1, tmp_p
     np.testing.assert_array_equal(single.act_single(h[0]), single.act(h[0], None, None, None))
 
 
+def _served_chunk(ckpt: Path, demos, i: int) -> tuple[np.ndarray, np.ndarray]:
+    """(h (1, L, D), the edge's chunk) for demo frame i through the saved checkpoint's public
+    inference API: the cloud backbone on the agentview, the edge policy on frame i's own images."""
+    h = load_cloud_backbone(ckpt).encode({"agentview": demos.agentview[[i]]}, [demos.instruction[0]],
+                                         demos.proprio[[i]])
+    return h, load_edge_policy(ckpt).act(h[0], demos.agentview[i], demos.wrist[i], demos.proprio[i])
+
+
 @pytest.mark.parametrize("feature,width", [("map16", 64 * 112), ("map16+32", 64 * 112 + 16 * 320)])
 def test_map16_edge_features_train_from_stride16_maps_and_serve_the_same_z(stage1, synthetic_demos, policy_cache_root,
                                                                           tmp_path, feature, width) -> None:
@@ -135,11 +143,7 @@ def test_map16_edge_features_train_from_stride16_maps_and_serve_the_same_z(stage
     assert trainer.model.head.z_proj[1].in_features == 2 * width
     trainer.run(progress=False)
     trained = trainer.model.eval()
-    edge = load_edge_policy(tmp_path / "m16")
-    backbone = load_cloud_backbone(tmp_path / "m16")
-    sd = synthetic_demos
-    h = backbone.encode({"agentview": sd.agentview[[9]]}, [sd.instruction[0]], sd.proprio[[9]])
-    got = edge.act(h[0], sd.agentview[9], sd.wrist[9], sd.proprio[9])
+    h, got = _served_chunk(tmp_path / "m16", synthetic_demos, 9)
     with torch.inference_mode():
         z = torch.from_numpy(d.cache.edge_features("lite0", model.edge_cameras, np.array([9]), feature))
         assert z.shape == (1, 2 * width)
@@ -368,11 +372,8 @@ def test_edge_keypoints_train_end_to_end_and_the_edge_computes_them_alike(data, 
     trainer.run(progress=False)
     trained = trainer.model.eval()
 
-    edge = load_edge_policy(tmp_path / "kp")
-    backbone = load_cloud_backbone(tmp_path / "kp")
     d = synthetic_demos
-    h = backbone.encode({"agentview": d.agentview[[7]]}, [d.instruction[0]], d.proprio[[7]])
-    got = edge.act(h[0], d.agentview[7], d.wrist[7], d.proprio[7])
+    h, got = _served_chunk(tmp_path / "kp", d, 7)
     with torch.inference_mode():
         z = torch.from_numpy(data.cache.edge_features("lite0", cfg.model.edge_cameras, np.array([7]),
                                                       cfg.model.edge_feature))
