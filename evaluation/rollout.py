@@ -152,26 +152,35 @@ class PolicyRunner:
         in the training cache)."""
         cams = list(self.cfg.backbone_cameras)
         imgs = np.stack([f[c] for f in frames for c in cams])  # (N·n_cam, H, W, 3)
+        n, nc = len(frames), len(cams)
+        # z_t per edge camera: reuse the backbone's trunk maps where the encoder and camera are the
+        # same (the agentview under the default Lite0); the edge trunk runs only on the other cameras
+        ecams = list(self.cfg.edge_cameras) if self.edge is not None else []
+        shared = [c for c in ecams if self.edge is self.trunk and c in cams]
+        own = [c for c in ecams if c not in shared]
         # the edge's z_t reads the trunk maps at its own strides (16 for "map16"): collect them on the way
         estrides = edge_trunk_strides(self.cfg.edge_feature) if self.edge is not None else ()
         strides = tuple(sorted({32, *estrides})) if self.edge is self.trunk else (32,)
-        all_maps = self.trunk.trunk_maps(_channels_last(self.trunk.preprocess(torch.from_numpy(imgs))), strides)
+        eimgs = np.stack([f[c] for c in own for f in frames]) if own else None  # camera-major: (n_own·N, H, W, 3)
+        # One trunk pass over both cameras' images where the encoder is the same: the frozen trunk is
+        # batch-invariant at one thread (a row's bits do not depend on its batch), so this is the two
+        # passes' result bit for bit, ≈ 8 % cheaper at 2 × 6 images (bench/bench_eval.py).
+        merged = eimgs is not None and self.edge is self.trunk
+        x = np.concatenate([imgs, eimgs]) if merged else imgs
+        all_maps = self.trunk.trunk_maps(_channels_last(self.trunk.preprocess(torch.from_numpy(x))), strides)
+        if merged:
+            emaps = {st: all_maps[st][n * nc:] for st in estrides}
+            all_maps = {st: m[:n * nc] for st, m in all_maps.items()}
+        elif eimgs is not None:
+            emaps = self.edge.trunk_maps(_channels_last(self.edge.preprocess(torch.from_numpy(eimgs))), estrides)
         maps = all_maps[32]
-        n, nc = len(frames), len(cams)
         tokens = trunk_tokens(maps).float().reshape(n, nc * maps.shape[2] * maps.shape[3], -1)
         kp = self.model.keypoints(torch.from_numpy(imgs).reshape(n, nc, *imgs.shape[1:]))
         z = None
         if self.edge is not None:
-            # z_t per edge camera: reuse the backbone's trunk maps where the encoder and camera are the
-            # same (the agentview under the default Lite0), run the edge trunk only on the others
-            ecams = list(self.cfg.edge_cameras)
-            shared = [c for c in ecams if self.edge is self.trunk and c in cams]
-            own = [c for c in ecams if c not in shared]
             per_cam: dict[str, dict[int, torch.Tensor]] = {
                 c: {st: all_maps[st][[i * nc + cams.index(c) for i in range(n)]] for st in estrides} for c in shared}
-            if own:
-                eimgs = np.stack([f[c] for c in own for f in frames])  # camera-major: (n_own·N, H, W, 3)
-                emaps = self.edge.trunk_maps(_channels_last(self.edge.preprocess(torch.from_numpy(eimgs))), estrides)
+            if eimgs is not None:
                 per_cam.update({c: {st: m[j * n:(j + 1) * n] for st, m in emaps.items()} for j, c in enumerate(own)})
             z = torch.cat([edge_embedding(self.edge, per_cam[c], self.cfg.edge_feature) for c in ecams], dim=1)
             if self.cfg.edge_keypoints:  # + the head's trainable keypoints of the current edge images

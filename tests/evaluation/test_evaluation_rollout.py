@@ -170,6 +170,30 @@ def test_backbone_and_head_rows_do_not_depend_on_the_batch(tiny_checkpoints, nam
             assert np.array_equal(h[j], h_all[i]) and np.array_equal(a[j], a_all[i]), (idx, i)
 
 
+@pytest.mark.parametrize("name", ["cloudedge", "cloudedge_map16", "cloudedge_map16_32", "cloudedge_pooled"])
+def test_one_trunk_pass_over_both_cameras_is_each_cameras_own_pass(tiny_checkpoints, name, one_torch_thread) -> None:
+    """frame_features runs the agentview (backbone and edge) and the wrist (edge only) through the
+    shared trunk in one batch; z_t must be what a separate pass per camera gives, bit for bit."""
+    from policy.inference import edge_embedding, edge_trunk_strides
+
+    runner = PolicyRunner(MethodSpec(name, str(tiny_checkpoints[name]), "vision"))
+    assert runner.edge is runner.trunk and "wrist" in runner.cfg.edge_cameras
+    assert "wrist" not in runner.cfg.backbone_cameras and not runner.cfg.edge_keypoints
+    rng = np.random.default_rng(1)
+    frames = [{c: rng.integers(0, 256, (128, 128, 3), dtype=np.uint8) for c in ("agentview", "wrist")}
+              for _ in range(5)]
+    strides = tuple(sorted({32, *edge_trunk_strides(runner.cfg.edge_feature)}))
+    per_cam = []
+    with torch.inference_mode():
+        for cam in runner.cfg.edge_cameras:
+            x = runner.trunk.preprocess(torch.from_numpy(np.stack([f[cam] for f in frames])))
+            maps = runner.trunk.trunk_maps(x.contiguous(memory_format=torch.channels_last), strides)
+            per_cam.append(edge_embedding(runner.edge, maps, runner.cfg.edge_feature))
+    want = torch.cat(per_cam, dim=1).numpy()
+    got = np.stack([z for _, z in runner.frame_features(frames)])
+    assert np.array_equal(got, want)
+
+
 def test_an_episode_is_the_same_whatever_episodes_share_its_lock_step_batch(tiny_checkpoints,
                                                                              one_torch_thread) -> None:
     spec = MethodSpec("ce", str(tiny_checkpoints["cloudedge"]), "vision")
