@@ -104,6 +104,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     _add_demo_args(ca)
     ca.add_argument("--encoders", default="lite0", help="comma-separated Lite variants to cache (lite0,lite1,lite2)")
     ca.add_argument("--cameras", default="agentview", help="comma-separated cameras to cache (agentview,wrist)")
+    ca.add_argument("--map16", action="store_true",
+                    help="also store the stride-16 map tokens of these cameras, which `--edge-feature map16` "
+                         "and `map16+32` read (folder <variant>-s16_<camera>; 1.1 GB per camera for 76.5k "
+                         "Lite0 frames)")
     ca.add_argument("--cache-dir", default=None, help="feature cache root")
     ca.add_argument("--threads", type=int, default=2, help="torch CPU threads")
     ca.set_defaults(handler=_cache)
@@ -298,9 +302,12 @@ def _cache(args: argparse.Namespace) -> int:
             print(f"--cameras {args.cameras!r}: valid cameras are agentview, wrist", file=sys.stderr)
             return 2
         cache = build_cache(demos, variants, variants, cameras=cameras,
-                            root=Path(args.cache_dir) if args.cache_dir else None)
+                            root=Path(args.cache_dir) if args.cache_dir else None,
+                            map16_variants=variants if args.map16 else (),
+                            map16_cameras=cameras if args.map16 else ())
     except (PolicyError, SimError) as exc:
         print(f"cloudedge policy cache: {exc}", file=sys.stderr)
         return 2
-    print(f"cached {len(demos.actions)} frames of {len(demos.instruction)} episodes for {variants} in {cache.path}")
+    print(f"cached {len(demos.actions)} frames of {len(demos.instruction)} episodes for {variants}"
+          f"{' (with the stride-16 maps)' if args.map16 else ''} in {cache.path}")
     return 0

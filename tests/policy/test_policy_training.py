@@ -508,3 +508,26 @@ def test_extra_averages_are_validated(tmp_path, capsys) -> None:
     assert "--ema-extra '0.99,x'" in err and "e.g. 0.99,0.999" in err
     err = _train_cli_error(tmp_path, capsys, "--config", "cloudedge", "--ema-decay", "0", "--ema-extra", "0.99")
     assert "needs ema_decay > 0" in err
+
+
+@pytest.mark.parametrize("map16", [False, True])
+def test_cache_cli_stores_the_stride16_maps_only_when_asked(tmp_path, map16: bool) -> None:
+    """`cloudedge policy cache --map16` pre-builds what a map16 / map16+32 training reads."""
+    from cloudedge.cli import main
+    from common.jpeg import encode_jpeg
+    from sim.demos import EpisodeRecord, write_episode
+
+    rng = np.random.default_rng(0)
+    for seed in (0, 1):
+        imgs = [encode_jpeg(rng.integers(0, 256, (32, 32, 3), dtype=np.uint8), 90) for _ in range(10)]
+        write_episode(tmp_path / "demos" / "push" / f"seed_{seed:06d}.mcap", EpisodeRecord(
+            "goal/push_red_cube_to_green_zone", "push the red cube into the green zone", seed, 20.0,
+            imgs[:5], imgs[5:], rng.standard_normal((5, 8)).astype(np.float32),
+            rng.uniform(-1, 1, (5, 7)).astype(np.float32), True, 90, 32))
+    argv = ["policy", "cache", "--demos", str(tmp_path / "demos"), "--cache-dir", str(tmp_path / "cache"),
+            "--cameras", "agentview,wrist", "--threads", "1"] + (["--map16"] if map16 else [])
+    assert main(argv) == 0
+    for cam in ("agentview", "wrist"):
+        assert len(list((tmp_path / "cache" / f"lite0_{cam}").glob("*.npz"))) == 2
+        s16 = tmp_path / "cache" / f"lite0-s16_{cam}"
+        assert len(list(s16.glob("*.npz"))) == (2 if map16 else 0)
