@@ -12,7 +12,11 @@ centre there, and the largest gripper command (a policy that hovers over the cub
 just short of closing fails differently from one that never got there).  At the first open after
 the lift it keeps the release: how far the target was from the goal's place site in xy and how
 high above its start (a policy that lets go short of the plate fails differently from one that
-drops the cube on the way).  `classify` turns one episode's summary into the failure category the
+drops the cube on the way), and the site's offset from the target (site − target, world x, y: a
+release that leans one way is a bias).  While the lifted target is held (gripper commanded
+closed) it keeps the carry: the nearest the target came to the place site in xy and its height
+above its start there (a policy that brings the cube over the plate and never opens fails in the
+release decision; one that never gets there, in the carry).  `classify` turns one episode's summary into the failure category the
 report tabulates (docs/results.md, "Where the grasps go")."""
 
 from __future__ import annotations
@@ -59,7 +63,7 @@ class GraspMonitor:
         self._z0 = float(env.world.pos(goal.obj)[2])
         self._open = True
         self._summary = {"target": goal.obj, "goal": type(goal).__name__, "closes": 0, "first_close": None,
-                         "target_lift_max_m": 0.0, "opens_after_lift": 0, "first_release": None,
+                         "target_lift_max_m": 0.0, "opens_after_lift": 0, "first_release": None, "carry": None,
                          "approach": {"min_xy_m": None, "dz_m": None, "grip_max": None}}
 
     def observe(self, action: np.ndarray) -> None:
@@ -70,7 +74,8 @@ class GraspMonitor:
         open commands (grip < 0 after a close one) once it has been lifted.  Up to the first close,
         keep the approach's nearest xy distance to the target, the EE height above it there, and
         the largest gripper command; at the first open after the lift, the target's xy distance to
-        the place site and its height above its start."""
+        the place site, the site's offset from it and its height above its start; while the lifted
+        target is held, its nearest xy distance to the place site."""
         if not self._summary:
             raise RuntimeError("GraspMonitor.observe before reset")
         env, s = self._env, self._summary
@@ -98,17 +103,25 @@ class GraspMonitor:
             s["opens_after_lift"] += 1
             if s["first_release"] is None:
                 target = world.pos(self._target)
+                offset = world.pos(self._site)[:2] - target[:2]
                 s["first_release"] = {
                     "step": int(env.step_count),
-                    "site_xy_m": round(float(np.linalg.norm(target[:2] - world.pos(self._site)[:2])), 4),
+                    "site_xy_m": round(float(np.linalg.norm(offset)), 4),
+                    "offset_xy_m": [round(float(v), 4) for v in offset],
                     "target_dz_m": round(float(target[2]) - self._z0, 4)}
         self._open = not closing
-        lift = float(world.pos(self._target)[2]) - self._z0
+        target = world.pos(self._target)
+        lift = float(target[2]) - self._z0
         s["target_lift_max_m"] = round(max(s["target_lift_max_m"], lift), 4)
+        if closing and lift >= LIFTED_M:  # carried: how near the held target came to the place site
+            xy = float(np.linalg.norm(target[:2] - world.pos(self._site)[:2]))
+            if s["carry"] is None or xy < s["carry"]["min_site_xy_m"]:
+                s["carry"] = {"min_site_xy_m": round(xy, 4), "step": int(env.step_count),
+                              "target_dz_m": round(lift, 4)}
 
     def summary(self) -> dict[str, Any]:
         s = dict(self._summary)
-        for key in ("approach", "first_release"):
+        for key in ("approach", "first_release", "carry"):
             if s.get(key) is not None:
                 s[key] = dict(s[key])
         return s

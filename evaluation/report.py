@@ -99,7 +99,10 @@ def summarise_grasps(records: Iterable[dict[str, Any]]) -> list[dict[str, Any]]:
     median nearest approach; of the episodes that lifted the target, let go and did not finish, the
     median distance from the target to the place site at the first release (None when no record of
     the group has the release, made before it existed); of the misses, the per-axis median of the
-    target's offset from the hand (target − EE, world x and y; None before it existed).
+    target's offset from the hand (target − EE, world x and y; None before it existed); of the
+    released ones, the per-axis median of the site's offset from the target at the release (site −
+    target); of the episodes that lifted the target and never opened, the median of the nearest the
+    held target came to the place site (None before the carry was kept).
     Only records that carry a `grasp` summary (made since it exists) and whose first goal is a
     pick (a push closes the gripper in the air on purpose) count."""
     from evaluation.grasp import CATEGORIES, NEAR_M, classify
@@ -112,7 +115,7 @@ def summarise_grasps(records: Iterable[dict[str, Any]]) -> list[dict[str, Any]]:
     rows = []
     for (m, s), recs in groups.items():
         counts = dict.fromkeys(CATEGORIES, 0)
-        misses, hover, released, offsets = [], [], [], []
+        misses, hover, released, offsets, release_offsets, carried = [], [], [], [], [], []
         kept = any(r["grasp"].get("approach") for r in recs)  # records made since the approach exists
         for r in recs:
             category = classify(bool(r["success"]), r["grasp"])
@@ -128,17 +131,28 @@ def summarise_grasps(records: Iterable[dict[str, Any]]) -> list[dict[str, Any]]:
             release = r["grasp"].get("first_release")
             if category == "lifted" and release:
                 released.append(release["site_xy_m"])
+                if "offset_xy_m" in release:
+                    release_offsets.append(release["offset_xy_m"])
+            carry = r["grasp"].get("carry")
+            if category == "held" and carry:
+                carried.append(carry["min_site_xy_m"])
         rows.append({"method": m, "suite": s, "episodes": len(recs), "d_max": sorted({int(r["d_max"]) for r in recs}),
                      "counts": counts,
                      "failed_first_close_median_cm": 100.0 * float(np.median(misses)) if misses else None,
                      "no_close_near": sum(x <= NEAR_M for x in hover) if kept else None,
                      "no_close_nearest_median_cm": 100.0 * float(np.median(hover)) if hover else None,
                      "lifted_release_site_median_cm": 100.0 * float(np.median(released)) if released else None,
-                     "missed_offset_median_cm": ([round(100.0 * float(v), 2) for v in np.median(offsets, axis=0)]
-                                                 if offsets else None)})
+                     "missed_offset_median_cm": _median_cm(offsets),
+                     "release_offset_median_cm": _median_cm(release_offsets),
+                     "held_carry_site_median_cm": 100.0 * float(np.median(carried)) if carried else None})
     order_m = _order({r["method"] for r in rows}, METHOD_ORDER)
     order_s = _order({r["suite"] for r in rows}, SUITE_ORDER)
     return sorted(rows, key=lambda r: (order_m.index(r["method"]), order_s.index(r["suite"])))
+
+
+def _median_cm(offsets: list[list[float]]) -> list[float] | None:
+    """Per-axis median of (x, y) offsets in metres, in cm; None for none."""
+    return [round(100.0 * float(v), 2) for v in np.median(offsets, axis=0)] if offsets else None
 
 
 def grasp_markdown(summary: dict[str, Any]) -> str:
@@ -151,8 +165,9 @@ def grasp_markdown(summary: dict[str, Any]) -> str:
     head = ("| Method | suite | episodes | " + " | ".join(CATEGORY_LABELS[c] for c in CATEGORIES)
             + " | failed: first close from target, median "
             + f"| never closed: came within {NEAR_M * 100:.1f} cm (nearest, median) "
-            + "| lifted, opened: target from the place site at the first release, median |")
-    lines = [head, "|" + "---|" * (len(CATEGORIES) + 6)]
+            + "| lifted, opened: target from the place site at the first release, median "
+            + "| lifted, never opened: nearest the held target came to the place site, median |")
+    lines = [head, "|" + "---|" * (len(CATEGORIES) + 7)]
 
     def cm(v: float | None) -> str:
         return "–" if v is None else f"{v:.1f} cm"
@@ -161,13 +176,18 @@ def grasp_markdown(summary: dict[str, Any]) -> str:
         off = r.get("missed_offset_median_cm")
         return "" if off is None else f" (misses: target − hand x {off[0]:+.1f}, y {off[1]:+.1f})"
 
+    def release_bias(r: dict[str, Any]) -> str:
+        off = r.get("release_offset_median_cm")
+        return "" if off is None else f" (site − target x {off[0]:+.1f}, y {off[1]:+.1f})"
+
     for r in rows:
         near = r.get("no_close_near")
         hover = "–" if near is None else f"{near} ({cm(r['no_close_nearest_median_cm'])})"
         lines.append(f"| {LABELS.get(r['method'], r['method'])} | {r['suite']} | {r['episodes']} | "
                      + " | ".join(str(r["counts"][c]) for c in CATEGORIES)
                      + f" | {cm(r['failed_first_close_median_cm'])}{bias(r)} | {hover} "
-                     + f"| {cm(r.get('lifted_release_site_median_cm'))} |")
+                     + f"| {cm(r.get('lifted_release_site_median_cm'))}{release_bias(r)} "
+                     + f"| {cm(r.get('held_carry_site_median_cm'))} |")
     lines.append("")
     lines.append("Episodes per category, pooled over d_max " + ", ".join(
         sorted({str(d) for r in rows for d in r["d_max"]}, key=int)) + "; pick tasks only (a push closes the "
@@ -178,7 +198,10 @@ def grasp_markdown(summary: dict[str, Any]) -> str:
         "counts the episodes whose end effector came that near the target in xy ('–' for records made before "
         "the approach was kept); the release column, how far from the place site's centre the target was "
         "when the gripper first opened after lifting it, in the episodes that then did not finish ('–': none, "
-        "or records made before the release was kept).")
+        "or records made before the release was kept), with the per-axis median of the site's offset from the "
+        "target then in brackets; the last column, in the episodes that lifted the target and never opened, how "
+        "near the held target came to the place site's centre in xy ('–': none, or records made before the carry "
+        "was kept).")
     return "\n".join(lines)
 
 

@@ -39,12 +39,16 @@ def test_the_expert_closes_on_its_target_and_lifts_it() -> None:
         release = g["first_release"]  # at the plate, lowered: the cube over its centre, near the table
         assert release["step"] > first["step"] and release["site_xy_m"] < 0.02
         assert 0.0 <= release["target_dz_m"] < LIFTED_M
+        assert np.hypot(*release["offset_xy_m"]) == pytest.approx(release["site_xy_m"], abs=2e-4)
+        carry = g["carry"]  # held and lifted on the way: it passed over the plate before lowering
+        assert first["step"] < carry["step"] < release["step"] and carry["target_dz_m"] >= LIFTED_M
+        assert carry["min_site_xy_m"] < 0.03
         assert classify(True, g) == "success" and classify(False, g) == "lifted"
         assert rest  # the other red cube is a candidate for "nearest", the bowl and plate are not
         env.reset(1)  # a new episode starts from nothing
         assert env.grasp.summary()["first_close"] is None and env.grasp.summary()["closes"] == 0
         assert env.grasp.summary()["approach"] == {"min_xy_m": None, "dz_m": None, "grip_max": None}
-        assert env.grasp.summary()["first_release"] is None
+        assert env.grasp.summary()["first_release"] is None and env.grasp.summary()["carry"] is None
     finally:
         env.close()
 

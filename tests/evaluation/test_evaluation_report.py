@@ -135,7 +135,20 @@ def test_grasp_breakdown_counts_pick_episodes_by_category() -> None:
     row = summarise([*let_go, held])["grasp"][0]
     assert row["counts"]["lifted"] == 2 and row["counts"]["held"] == 1
     assert row["lifted_release_site_median_cm"] == pytest.approx(4.0)
-    assert grasp_markdown(summarise([*let_go, held])).splitlines()[2].endswith("| 4.0 cm |")
+    assert grasp_markdown(summarise([*let_go, held])).splitlines()[2].endswith("| 4.0 cm | – |")  # no carry kept
+    # the release's bias, per axis (site − target), and the held episodes' nearest pass by the site
+    for r, off in zip(let_go, ([0.06, 0.0], [0.0, -0.02], [0.005, 0.0])):
+        r["grasp"]["first_release"]["offset_xy_m"] = off
+    held2 = rec(False, first(0.01), 0.12)
+    held2["grasp"].update(opens_after_lift=0, first_release=None)
+    for r, xy in zip((held, held2), (0.01, 0.05)):
+        r["grasp"]["carry"] = {"min_site_xy_m": xy, "step": 60, "target_dz_m": 0.1}
+    let_go[0]["grasp"]["carry"] = {"min_site_xy_m": 0.2, "step": 60, "target_dz_m": 0.1}  # released: not counted
+    row = summarise([*let_go, held, held2])["grasp"][0]
+    assert row["release_offset_median_cm"] == pytest.approx([3.0, -1.0])
+    assert row["held_carry_site_median_cm"] == pytest.approx(3.0)
+    assert grasp_markdown(summarise([*let_go, held, held2])).splitlines()[2].endswith(
+        "| 4.0 cm (site − target x +3.0, y -1.0) | 3.0 cm |")
     # the misses' bias, per axis: target − hand (-2, 1) and (-4, 3) cm → medians -3, 2
     biased = [rec(False, dict(first(0.05), offset_xy_m=xy)) for xy in ([-0.02, 0.01], [-0.04, 0.03])]
     row = summarise(biased)["grasp"][0]
