@@ -164,7 +164,7 @@ class PolicyRunner:
         eimgs = np.stack([f[c] for c in own for f in frames]) if own else None  # camera-major: (n_own·N, H, W, 3)
         # One trunk pass over both cameras' images where the encoder is the same: the frozen trunk is
         # batch-invariant at one thread (a row's bits do not depend on its batch), so this is the two
-        # passes' result bit for bit, ≈ 8 % cheaper at 2 × 6 images (bench/bench_eval.py).
+        # passes' result bit for bit; a CloudEdge env-step ≈ 3 % cheaper (bench/bench_eval.py, docs/results.md).
         merged = eimgs is not None and self.edge is self.trunk
         x = np.concatenate([imgs, eimgs]) if merged else imgs
         all_maps = self.trunk.trunk_maps(_channels_last(self.trunk.preprocess(torch.from_numpy(x))), strides)
