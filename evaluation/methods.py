@@ -95,7 +95,7 @@ def _builtin(ckpt_root: str, overrides: dict[str, str], ce_seeds: tuple[int, ...
                    label="Single-path (chunk 8)"),
         MethodSpec("single_path_replan", ck("single_path_replan", "single_path"), "chunk", exec_horizon=1,
                    label="Single-path (re-plan)"),
-        MethodSpec("vlash", overrides.get("vlash", "runs/eval/vlash"), "chunk", exec_horizon=1,
+        MethodSpec("vlash", ck("vlash", "vlash"), "chunk", exec_horizon=1,
                    backbone_proprio="current", label="VLASH-like"),
     ]
     for name, label in ABLATIONS:

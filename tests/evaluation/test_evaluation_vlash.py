@@ -29,3 +29,21 @@ def test_train_vlash_writes_single_path_checkpoint(tiny_checkpoints, tmp_path) -
     edge = load_edge_policy(tmp_path / "vlash")
     assert edge.kind == "single"
     assert edge.act_single(np.zeros((56, 128), np.float32)).shape == (8, 7)
+
+
+def test_the_shipped_vlash_checkpoint_is_the_methods_default() -> None:
+    """checkpoints/vlash (committed since the nineteenth session) is what `--methods vlash` runs
+    without --ckpt, a single-path-shaped checkpoint fine-tuned from checkpoints/single_path."""
+    import json
+    from pathlib import Path
+
+    from evaluation.methods import resolve_methods
+    from policy.checkpoint import load_checkpoint
+
+    root = Path(__file__).resolve().parents[2]
+    spec = resolve_methods(["vlash"])[0]
+    assert spec.checkpoint == "checkpoints/vlash" and spec.backbone_proprio == "current"
+    model, _ = load_checkpoint(root / spec.checkpoint)
+    assert model.cfg.head == "single"
+    config = json.loads((root / spec.checkpoint / "config.json").read_text())
+    assert config["train"]["name"] == "vlash"
