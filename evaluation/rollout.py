@@ -210,7 +210,7 @@ class PolicyRunner:
             p = (self.model.normalize_proprio(torch.from_numpy(np.stack(proprio).astype(np.float32)))
                  if self.cfg.edge_proprio else None)
             out = in_blocks(self.model.act, ht, zt, p, rows=self.block_rows)
-        return self.model.denormalize_actions(out).numpy()
+        return self.model.output_actions(out).numpy()
 
 
 class FrameHistory:
@@ -512,7 +512,8 @@ def run_episodes(runner: PolicyRunner, jobs: Iterable[EpisodeJob], pool: EnvPool
                    "host": this_host(torch.get_num_threads()),  # absent before the 11th session
                    "grasp": s.env.grasp.summary(),  # evaluation.grasp; absent in records made before it
                    "replan": s.replan.summary(),  # absent in records made before the 16th session
-                   "ensemble_decay": spec.ensemble_decay}  # ditto (absent = 0, no ensembling)
+                   "ensemble_decay": spec.ensemble_decay,  # ditto (absent = 0, no ensembling)
+                   "gripper_output": runner.cfg.gripper_output}  # absent before the 19th session = continuous
             if s.trace is not None:  # frames as plain dicts of what was read: a trace outlives the env
                 frozen: dict[int, dict[str, np.ndarray]] = {}
                 originals = [q[key] for q in s.trace for key in ("frame", "frame_t")]  # ids stay unique

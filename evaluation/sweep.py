@@ -184,10 +184,24 @@ def _check_versions(cfg: SweepConfig, store: ResultsStore) -> None:
         if other:
             raise ResultsStoreError(f"{store.path}: method {m.name} has results from weights {other}, "
                                     f"its checkpoint {m.checkpoint} is now {now}; use another --out")
+        grippers = {r.get("gripper_output", "continuous") for r in mine}
+        now_gripper = _gripper_output(Path(m.checkpoint))
+        if grippers != {now_gripper}:
+            raise ResultsStoreError(f"{store.path}: method {m.name} has results with gripper_output "
+                                    f"{sorted(grippers)}, its checkpoint {m.checkpoint} now says {now_gripper!r} "
+                                    f"(same weights, executed differently); use another --out")
         decays = {float(r.get("ensemble_decay", 0.0)) for r in mine}
         if decays != {m.ensemble_decay}:
             raise ResultsStoreError(f"{store.path}: method {m.name} has results with ensemble_decay "
                                     f"{sorted(decays)}, this sweep uses {m.ensemble_decay}; use another --out")
+
+
+def _gripper_output(checkpoint: Path) -> str:
+    """The checkpoint's ModelConfig.gripper_output (how its gripper entry is executed)."""
+    from policy.checkpoint import read_config
+    from policy.config import model_config_from_dict
+
+    return model_config_from_dict(read_config(checkpoint).get("model", {})).gripper_output
 
 
 def _run_inline(groups: list[tuple[MethodSpec, list[EpisodeJob]]], cfg: SweepConfig,

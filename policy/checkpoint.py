@@ -51,6 +51,24 @@ def read_config(directory: Path) -> dict[str, Any]:
     return config
 
 
+def set_gripper_output(directory: Path, mode: str) -> str:
+    """Set a checkpoint's ModelConfig.gripper_output (inference only: how the gripper entry of its
+    chunks is executed; the weights are untouched) and return the previous value.  config.json is
+    rewritten through a temporary file, so a crash leaves the old one or the new one."""
+    directory = Path(directory)
+    config = read_config(directory)
+    try:
+        cfg = model_config_from_dict(config.get("model", {}))
+        new = dataclasses.replace(cfg, gripper_output=mode)
+    except (ConfigError, TypeError) as exc:
+        raise CheckpointMismatchError("model.gripper_output", str(exc)) from exc
+    config["model"] = to_dict(new)
+    tmp = directory / (CONFIG_FILE + ".tmp")
+    tmp.write_text(json.dumps(config, indent=1))
+    tmp.replace(directory / CONFIG_FILE)
+    return cfg.gripper_output
+
+
 # stat buffers a checkpoint written before they existed lacks; their defaults are what it used
 LEGACY_IDENTITY_BUFFERS: frozenset[str] = frozenset({"lang_mean", "lang_whiten"})
 

@@ -9,7 +9,7 @@ import logging
 import sys
 from pathlib import Path
 
-from policy.config import CAMERAS, EDGE_FEATURES
+from policy.config import CAMERAS, EDGE_FEATURES, GRIPPER_OUTPUTS
 from sim.errors import SimError
 
 logger = logging.getLogger(__name__)
@@ -69,6 +69,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                         "flattened stride-32 trunk map ('map', the cloudedge preset's; keeps where things are), or "
                         "the flattened stride-16 map of the stage before it ('map16': a 4x finer grid, 112 channels), or "
                         "both ('map16+32')")
+    p.add_argument("--gripper-output", default=None, choices=GRIPPER_OUTPUTS,
+                   help="override how the checkpoint's gripper command is executed at inference: as predicted "
+                        "('continuous') or by its sign, +-1, as the scripted expert's ('binary'); training is "
+                        "unchanged (`cloudedge policy gripper-output` changes it on a trained checkpoint)")
     p.add_argument("--threads", type=int, default=1,
                    help="torch CPU threads (default 1: on this shared 2-core box 1 thread ran 2.5-3.5x "
                         "faster per step than 2 under load)")
@@ -95,6 +99,17 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     ev.add_argument("--threads", type=int, default=2, help="torch CPU threads")
     ev.add_argument("--json", action="store_true", help="machine-readable output")
     ev.set_defaults(handler=_offline_eval)
+
+    gr = sub.add_parser(
+        "gripper-output", help="show or set how a checkpoint's gripper command is executed",
+        description="Print a checkpoint's gripper_output (how the gripper entry of its action chunks is "
+                    "executed by the edge and the evaluator: 'continuous' as predicted, 'binary' by its sign, "
+                    "+-1), or change it with --set.  Only config.json changes; the weights are untouched, so "
+                    "sweeps resumed into results of the other setting refuse to mix them.")
+    gr.add_argument("checkpoint", help="checkpoint dir")
+    gr.add_argument("--set", dest="mode", default=None, choices=GRIPPER_OUTPUTS, help="the new setting")
+    gr.add_argument("--json", action="store_true", help="machine-readable output")
+    gr.set_defaults(handler=_gripper_output)
 
     ca = sub.add_parser(
         "cache", help="precompute the frozen-module feature cache for a demo set",
@@ -179,6 +194,8 @@ def _train(args: argparse.Namespace) -> int:
         model_overrides["edge_feature"] = args.edge_feature
     if args.edge_keypoints is not None:
         model_overrides["edge_keypoints"] = args.edge_keypoints
+    if args.gripper_output is not None:
+        model_overrides["gripper_output"] = args.gripper_output
     if args.waypoint_weight is not None:
         overrides["waypoint_weight"] = args.waypoint_weight
         model_overrides["waypoint_aux"] = args.waypoint_weight > 0
@@ -279,6 +296,28 @@ def _offline_eval(args: argparse.Namespace) -> int:
                  f"{zero['e_demo_closing']:.4f} (n={m['closing_states']})")
         print(f"{str(m['name'])[:23]:<24}{row}   {m['ratio_stale_max_over_fresh']:13.2f}   {close:>22}   "
               f"{zero['e_demo_per_dim'][-1]:12.4f}")
+    return 0
+
+
+def _gripper_output(args: argparse.Namespace) -> int:
+    from policy.checkpoint import read_config, set_gripper_output
+    from policy.config import model_config_from_dict
+    from policy.errors import PolicyError
+
+    try:
+        if args.mode is None:
+            before = after = model_config_from_dict(read_config(Path(args.checkpoint)).get("model", {})).gripper_output
+        else:
+            before, after = set_gripper_output(Path(args.checkpoint), args.mode), args.mode
+    except (PolicyError, OSError, ValueError) as exc:
+        print(f"cloudedge policy gripper-output: {exc}", file=sys.stderr)
+        return 2
+    if args.json:
+        print(json.dumps({"checkpoint": args.checkpoint, "gripper_output": after, "previous": before}))
+    elif before == after:
+        print(f"{args.checkpoint}: gripper_output {after}")
+    else:
+        print(f"{args.checkpoint}: gripper_output {before} -> {after}")
     return 0
 
 

@@ -36,6 +36,10 @@ HEADS: tuple[str, ...] = ("single", "vision")
 EDGE_FEATURES: tuple[str, ...] = ("pooled", "map", "map16", "map16+32")
 # the output strides of the maps each map feature flattens, in z_t's order (per camera)
 EDGE_MAP_STRIDES: dict[str, tuple[int, ...]] = {"map": (32,), "map16": (16,), "map16+32": (16, 32)}
+# How a predicted chunk's gripper entry is executed: as predicted ("continuous": the actuator's
+# opening follows it, so a command that sinks from +1 towards 0 loosens the grip), or by its sign,
+# ±1, as the scripted expert's always is ("binary"; docs/training.md, "A binary gripper").
+GRIPPER_OUTPUTS: tuple[str, ...] = ("continuous", "binary")
 STAGES: tuple[str, ...] = ("single", "dualpath")
 LOSS_PATHS: tuple[str, ...] = ("both", "fresh", "stale")
 
@@ -97,6 +101,9 @@ class ModelConfig:
     # beside z_t.  Trained end to end in stage 2 with the new head; the edge runs it every step.
     edge_keypoints: int = 0
     edge_keypoint_cameras: tuple[str, ...] = ("wrist",)  # a subset of edge_cameras (the close-up view)
+    # Inference only (no weights, no effect on training): how the gripper entry of every denormalised
+    # chunk is executed (GRIPPER_OUTPUTS; PolicyModel.output_actions, used by the edge and the evaluator)
+    gripper_output: str = "continuous"
 
     def __post_init__(self) -> None:
         for name in ("chunk_len", "action_dim", "proprio_dim", "image_size_px", "d_model", "n_layers",
@@ -108,6 +115,7 @@ class ModelConfig:
         _check_choice("head", self.head, HEADS)
         _check_choice("edge_encoder", self.edge_encoder, ENCODERS + ("none",))
         _check_choice("edge_feature", self.edge_feature, EDGE_FEATURES)
+        _check_choice("gripper_output", self.gripper_output, GRIPPER_OUTPUTS)
         if self.d_model % self.n_heads:
             raise ConfigError(f"d_model={self.d_model} must be divisible by n_heads={self.n_heads}")
         if not self.backbone_cameras:

@@ -158,7 +158,7 @@ class EdgePolicy:
         """Single-path model: (L, D) features → (T, 7) action chunk in the env's [-1, 1] units."""
         if self.cfg.head != "single":
             raise ConfigError(f"act_single: this checkpoint's head is {self.cfg.head!r}; use act()")
-        return self.model.denormalize_actions(self.model.act(self._h(h)))[0].numpy()
+        return self.model.output_actions(self.model.act(self._h(h)))[0].numpy()
 
     @torch.inference_mode()
     def act(self, h: np.ndarray, agentview_uint8: np.ndarray, wrist_uint8: np.ndarray,
@@ -185,7 +185,7 @@ class EdgePolicy:
         p = None
         if self.cfg.edge_proprio:
             p = self.model.normalize_proprio(torch.from_numpy(np.asarray(proprio, np.float32))[None])
-        return self.model.denormalize_actions(self.model.act(hz, z, p))[0].numpy()
+        return self.model.output_actions(self.model.act(hz, z, p))[0].numpy()
 
 
 def load_cloud_backbone(checkpoint_dir: str | Path) -> TokenCloudBackbone:

@@ -80,6 +80,16 @@ class PolicyModel(nn.Module):
     def denormalize_actions(self, n: torch.Tensor) -> torch.Tensor:
         return (n.clamp(-1.0, 1.0) + 1.0) * 0.5 * (self.action_q99 - self.action_q01) + self.action_q01
 
+    def output_actions(self, n: torch.Tensor) -> torch.Tensor:
+        """Normalised (…, T, A) chunks → what is executed: denormalised, and with
+        `cfg.gripper_output == "binary"` the gripper entry (the last) replaced by its sign, +1 (close)
+        where it is ≥ 0, else −1 (open)."""
+        a = self.denormalize_actions(n)
+        if self.cfg.gripper_output == "binary":
+            a = a.clone()
+            a[..., -1] = torch.where(a[..., -1] >= 0.0, 1.0, -1.0)
+        return a
+
     def normalize_proprio(self, p: torch.Tensor) -> torch.Tensor:
         return (p - self.proprio_mean) / self.proprio_std
 

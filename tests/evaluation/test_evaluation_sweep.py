@@ -158,3 +158,34 @@ def test_resume_refuses_results_with_another_ensemble_decay(tiny_checkpoints, tm
     other = dataclasses.replace(cfg, methods=(dataclasses.replace(ens, ensemble_decay=0.8),), d_max=(0, 5))
     with pytest.raises(ResultsStoreError, match=r"ensemble_decay \[0.5\], this sweep uses 0.8"):
         run_sweep(other, tmp_path, progress=False)
+
+
+def test_records_carry_the_gripper_output_and_a_resume_refuses_the_other(tiny_checkpoints, tmp_path) -> None:
+    """The same weights executed with a binary gripper are another policy: the record says which,
+    and a sweep into records of the other setting refuses (records from before the field count as
+    continuous)."""
+    import shutil
+
+    from evaluation.errors import ResultsStoreError
+    from policy.checkpoint import set_gripper_output
+
+    ckpt = tmp_path / "ckpt"
+    shutil.copytree(tiny_checkpoints["cloudedge"], ckpt)
+
+    one = SweepConfig(methods=(MethodSpec("cloudedge", str(ckpt), "vision", seeds=(0,)),), suites=("pilot",),
+                      d_max=(0,), episodes_per_task=1, tasks_per_suite=1, max_steps=3, workers=0,
+                      envs_per_worker=1, group_size=1)
+    assert run_sweep(one, tmp_path / "a", progress=False)["ran"] == 1
+    (rec,) = read_records(tmp_path / "a" / RESULTS_FILE)
+    assert rec["gripper_output"] == "continuous"
+    legacy = tmp_path / "legacy"
+    legacy.mkdir()
+    (legacy / RESULTS_FILE).write_text(json.dumps({k: v for k, v in rec.items() if k != "gripper_output"}) + "\n")
+    assert run_sweep(one, legacy, progress=False)["skipped"] == 1
+    assert set_gripper_output(ckpt, "binary") == "continuous"
+    for out in (tmp_path / "a", legacy):
+        with pytest.raises(ResultsStoreError, match="gripper_output"):
+            run_sweep(one, out, progress=False)
+    assert run_sweep(one, tmp_path / "b", progress=False)["ran"] == 1
+    (rec,) = read_records(tmp_path / "b" / RESULTS_FILE)
+    assert rec["gripper_output"] == "binary"

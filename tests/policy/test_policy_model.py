@@ -121,6 +121,8 @@ def test_config_validation_names_the_field() -> None:
         ModelConfig(edge_encoder="resnet")
     with pytest.raises(ConfigError, match="edge_feature.*pooled"):
         ModelConfig(edge_feature="mean")
+    with pytest.raises(ConfigError, match="gripper_output.*'continuous', 'binary'"):
+        ModelConfig(gripper_output="soft")
     with pytest.raises(ConfigError, match="lambda_max"):
         TrainConfig(name="x", stage="single", lambda_max=1.5)
     with pytest.raises(ConfigError, match="config 'nope' unknown"):
@@ -132,3 +134,16 @@ def test_cli_lists_every_preset() -> None:
     from policy.config import PRESETS
 
     assert set(PRESET_NAMES) == set(PRESETS)
+
+
+def test_binary_gripper_output_executes_the_gripper_entry_by_its_sign() -> None:
+    """output_actions = denormalize_actions, except that a 'binary' checkpoint's gripper entry is
+    +1 where the denormalised command is >= 0 and -1 below; every other entry is unchanged."""
+    n = torch.tensor([[[0.3, -0.2, 0.1, 0.0, 0.0, 0.0, 0.51], [1.5, -2.0, 0.0, 0.0, 0.0, 0.0, -0.01],
+                       [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]]])
+    cont = PolicyModel(ModelConfig(head="single"))
+    assert torch.equal(cont.output_actions(n), cont.denormalize_actions(n))
+    binary = PolicyModel(ModelConfig(head="single", gripper_output="binary"))
+    a, ref = binary.output_actions(n), binary.denormalize_actions(n)
+    assert torch.equal(a[..., :6], ref[..., :6])
+    assert a[..., 6].tolist() == [[1.0, -1.0, 1.0]] and ref[0, 0, 6] == pytest.approx(0.51)

@@ -531,3 +531,27 @@ def test_cache_cli_stores_the_stride16_maps_only_when_asked(tmp_path, map16: boo
         assert len(list((tmp_path / "cache" / f"lite0_{cam}").glob("*.npz"))) == 2
         s16 = tmp_path / "cache" / f"lite0-s16_{cam}"
         assert len(list(s16.glob("*.npz"))) == (2 if map16 else 0)
+
+
+def test_gripper_output_cli_sets_it_on_a_trained_checkpoint_and_the_edge_executes_it(stage1, tmp_path,
+                                                                                    capsys) -> None:
+    from cloudedge.cli import main
+
+    ckpt = tmp_path / "ckpt"
+    shutil.copytree(stage1, ckpt)
+    weights = (ckpt / "model.safetensors").read_bytes()
+    h = np.random.default_rng(0).standard_normal((56, 128)).astype(np.float32)
+    before = load_edge_policy(ckpt).act_single(h)
+    assert main(["policy", "gripper-output", str(ckpt), "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["gripper_output"] == "continuous"
+    assert main(["policy", "gripper-output", str(ckpt), "--set", "binary"]) == 0
+    assert "continuous -> binary" in capsys.readouterr().out
+    assert (ckpt / "model.safetensors").read_bytes() == weights  # config only
+    after = load_edge_policy(ckpt).act_single(h)
+    assert np.array_equal(after[:, :6], before[:, :6])
+    assert np.array_equal(after[:, 6], np.where(before[:, 6] >= 0, 1.0, -1.0))
+    with pytest.raises(SystemExit) as exc:  # argparse names the choices
+        main(["policy", "gripper-output", str(ckpt), "--set", "soft"])
+    assert exc.value.code == 2 and "invalid choice: 'soft'" in capsys.readouterr().err
+    assert main(["policy", "gripper-output", str(tmp_path / "none")]) == 2
+    assert "config.json not found" in capsys.readouterr().err
