@@ -225,14 +225,18 @@ class TrainConfig:
             raise ConfigError("stage='dualpath' needs model.lora_rank > 0 (LoRA on the stage-1 backbone)")
 
 
-_SINGLE = ModelConfig(head="single")
+# Every preset executes the gripper by its sign, as OpenVLA-OFT's LIBERO evaluation does
+# (normalize_gripper_action(binarize=True)) and as the expert's ±1 labels are: a continuous command
+# that sinks towards 0 on the carry loosens the grip and drops the cube (docs/training.md, "A binary
+# gripper"; the shipped checkpoints were switched with `cloudedge policy gripper-output --set binary`).
+_SINGLE = ModelConfig(head="single", gripper_output="binary")
 # The edge head sees the current agentview *and* wrist image: the close-up view is what moved
 # closed-loop success (docs/training.md "The wrist camera in z_t"), and with the BatchNorm-folded
 # encoder both passes fit the 15 ms edge budget.  z_t keeps each camera's 4×4 trunk map (2 × 5120-d)
 # rather than its pooled embedding (it keeps the 4×4 spatial layout), and it succeeded in 101 of
 # 480 gate episodes against 61 (docs/training.md "z_t from the trunk map").
 _CLOUDEDGE = ModelConfig(head="vision", edge_encoder="lite0", lora_rank=8, edge_cameras=("agentview", "wrist"),
-                         edge_feature="map")
+                         edge_feature="map", gripper_output="binary")
 _SPATIAL = 32  # keypoints of the *_spatial presets
 SHIPPED_EMA_DECAY = 0.995  # the `cloudedge` preset's weight average (about the last 200 steps)
 

@@ -109,7 +109,7 @@ def test_stage2_dual_path_round_trip_gives_identical_actions(data, stage1, tmp_p
     # identical to the in-memory trained model on the same inputs
     with torch.inference_mode():
         z = torch.from_numpy(data.cache.edge_features("lite0", cfg.model.edge_cameras, i[:1], cfg.model.edge_feature))
-        ref = trained.denormalize_actions(trained.act(torch.from_numpy(h[:1]), z, None))[0].numpy()
+        ref = trained.output_actions(trained.act(torch.from_numpy(h[:1]), z, None))[0].numpy()
     np.testing.assert_allclose(a1, ref, atol=1e-5)
     with pytest.raises(ConfigError, match="act_single"):
         edge.act_single(h[0])
@@ -147,7 +147,7 @@ def test_map16_edge_features_train_from_stride16_maps_and_serve_the_same_z(stage
     with torch.inference_mode():
         z = torch.from_numpy(d.cache.edge_features("lite0", model.edge_cameras, np.array([9]), feature))
         assert z.shape == (1, 2 * width)
-        ref = trained.denormalize_actions(trained.act(torch.from_numpy(h), z, None))[0].numpy()
+        ref = trained.output_actions(trained.act(torch.from_numpy(h), z, None))[0].numpy()
     np.testing.assert_allclose(got, ref, atol=1e-5)
     with pytest.raises(DemoDataError, match="wrist at stride 16"):
         data_without = prepare_data(synthetic_demos, [preset("single_path").model], holdout_every=3,
@@ -379,10 +379,10 @@ def test_edge_keypoints_train_end_to_end_and_the_edge_computes_them_alike(data, 
                                                       cfg.model.edge_feature))
         z = trained.edge_z(z, torch.from_numpy(d.wrist[[7]])[None])
         assert z.shape[1] == 2 * 16 * 320 + 4 * 2  # two trunk maps + 4 wrist keypoints (x, y)
-        ref = trained.denormalize_actions(trained.act(torch.from_numpy(h), z, None))[0].numpy()
+        ref = trained.output_actions(trained.act(torch.from_numpy(h), z, None))[0].numpy()
         # the keypoints matter: other images give other keypoints and another chunk
         z_other = trained.edge_z(z[:, :2 * 16 * 320], torch.from_numpy(d.wrist[[40]])[None])
-        other = trained.denormalize_actions(trained.act(torch.from_numpy(h), z_other, None))[0].numpy()
+        other = trained.output_actions(trained.act(torch.from_numpy(h), z_other, None))[0].numpy()
         with pytest.raises(ValueError, match="keypoint"):
             trained.act(torch.from_numpy(h), z[:, :2 * 16 * 320], None)  # z without the keypoint columns
     np.testing.assert_allclose(got, ref, atol=1e-4)
@@ -537,8 +537,11 @@ def test_gripper_output_cli_sets_it_on_a_trained_checkpoint_and_the_edge_execute
                                                                                     capsys) -> None:
     from cloudedge.cli import main
 
+    from policy.checkpoint import set_gripper_output
+
     ckpt = tmp_path / "ckpt"
     shutil.copytree(stage1, ckpt)
+    assert set_gripper_output(ckpt, "continuous") == "binary"  # every preset's since the nineteenth session
     weights = (ckpt / "model.safetensors").read_bytes()
     h = np.random.default_rng(0).standard_normal((56, 128)).astype(np.float32)
     before = load_edge_policy(ckpt).act_single(h)
