@@ -171,6 +171,7 @@ def test_records_carry_the_gripper_output_and_a_resume_refuses_the_other(tiny_ch
 
     ckpt = tmp_path / "ckpt"
     shutil.copytree(tiny_checkpoints["cloudedge"], ckpt)
+    assert set_gripper_output(ckpt, "continuous") == "binary"  # the presets' since the nineteenth session
 
     one = SweepConfig(methods=(MethodSpec("cloudedge", str(ckpt), "vision", seeds=(0,)),), suites=("pilot",),
                       d_max=(0,), episodes_per_task=1, tasks_per_suite=1, max_steps=3, workers=0,
