@@ -8,7 +8,9 @@ torch thread).  Variants:
   raw     the shipped evaluator, unchanged
   jpeg    every camera image goes through a JPEG q90 round trip before the policy sees it, as the
           demo images did in training (the evaluator otherwise feeds raw renders)
-  bin     the gripper command of every predicted chunk is binarised to ±1 (the expert's is ±1)
+  bin     the gripper command of every predicted chunk is binarised to ±1 (the expert's is ±1);
+          since the nineteenth session a checkpoint says this itself (`cloudedge policy
+          gripper-output DIR --set binary`, every shipped one), and this variant is for the others
   gripK   the executed gripper command is the chunk's entry K (1 ..= chunk_len-1) instead of its
           first: a re-planning head whose chunks keep saying "close in 2-3 steps" never closes
           with entry 0 (the edge loop executes one action per step; vision-head methods only)

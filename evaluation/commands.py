@@ -50,7 +50,8 @@ def _register_sweep(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--seeds", default=None, help="CloudEdge evaluation seeds, comma-separated (default: the preset's)")
     p.add_argument("--ckpt-root", default="checkpoints", help="where checkpoints/<method> live (default checkpoints)")
     p.add_argument("--ckpt", action="append", default=[], metavar="METHOD=DIR",
-                   help="checkpoint dir for one method (repeatable), e.g. vlash=runs/eval/vlash (default: CKPT_ROOT/<method>)")
+                   help="checkpoint dir for one method (repeatable), e.g. vlash=runs/eval/vlash "
+                        "(default: CKPT_ROOT/<method>)")
     p.add_argument("--skip-missing", action="store_true", help="drop methods whose checkpoint dir is missing")
     p.add_argument("--ensemble-decay", type=float, default=None, metavar="M",
                    help="the cloudedge_ensemble method's temporal-ensembling decay in [0, 1]: a chunk predicted "

@@ -16,8 +16,8 @@ drops the cube on the way), and the site's offset from the target (site − targ
 release that leans one way is a bias).  While the lifted target is held (gripper commanded
 closed) it keeps the carry: the nearest the target came to the place site in xy and its height
 above its start there (a policy that brings the cube over the plate and never opens fails in the
-release decision; one that never gets there, in the carry).  `classify` turns one episode's summary into the failure category the
-report tabulates (docs/results.md, "Where the grasps go")."""
+release decision; one that never gets there, in the carry).  `classify` turns one episode's
+summary into the failure category the report tabulates (docs/results.md, "Where the grasps go")."""
 
 from __future__ import annotations
 
