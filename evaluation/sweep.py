@@ -170,9 +170,10 @@ def other_hosts(records: Iterable[dict[str, Any]], here: str) -> dict[str, int]:
 
 
 def _check_versions(cfg: SweepConfig, store: ResultsStore) -> None:
-    """Refuse to resume into results made by other weights (or another temporal-ensembling decay)
-    of the same method name."""
+    """Refuse to resume into results made by other weights (or another temporal-ensembling decay,
+    or another gripper_output of the same weights) of the same method name."""
     from evaluation.weights_id import checkpoint_id, record_id
+    from policy.checkpoint import read_model_config
 
     for m in cfg.methods:
         mine = [r for r in store.records.values() if r["method"] == m.name]
@@ -185,7 +186,7 @@ def _check_versions(cfg: SweepConfig, store: ResultsStore) -> None:
             raise ResultsStoreError(f"{store.path}: method {m.name} has results from weights {other}, "
                                     f"its checkpoint {m.checkpoint} is now {now}; use another --out")
         grippers = {r.get("gripper_output", "continuous") for r in mine}
-        now_gripper = _gripper_output(Path(m.checkpoint))
+        now_gripper = read_model_config(Path(m.checkpoint)).gripper_output
         if grippers != {now_gripper}:
             raise ResultsStoreError(f"{store.path}: method {m.name} has results with gripper_output "
                                     f"{sorted(grippers)}, its checkpoint {m.checkpoint} now says {now_gripper!r} "
@@ -194,14 +195,6 @@ def _check_versions(cfg: SweepConfig, store: ResultsStore) -> None:
         if decays != {m.ensemble_decay}:
             raise ResultsStoreError(f"{store.path}: method {m.name} has results with ensemble_decay "
                                     f"{sorted(decays)}, this sweep uses {m.ensemble_decay}; use another --out")
-
-
-def _gripper_output(checkpoint: Path) -> str:
-    """The checkpoint's ModelConfig.gripper_output (how its gripper entry is executed)."""
-    from policy.checkpoint import read_config
-    from policy.config import model_config_from_dict
-
-    return model_config_from_dict(read_config(checkpoint).get("model", {})).gripper_output
 
 
 def _run_inline(groups: list[tuple[MethodSpec, list[EpisodeJob]]], cfg: SweepConfig,

@@ -51,16 +51,30 @@ def read_config(directory: Path) -> dict[str, Any]:
     return config
 
 
+def model_config_of(config: dict[str, Any]) -> ModelConfig:
+    """The ModelConfig a checkpoint's config.json (`read_config`) describes; a bad one raises
+    CheckpointMismatchError naming the field."""
+    try:
+        return model_config_from_dict(config.get("model", {}))
+    except (ConfigError, TypeError) as exc:
+        raise CheckpointMismatchError("model", str(exc)) from exc
+
+
+def read_model_config(directory: Path) -> ModelConfig:
+    """A checkpoint dir's ModelConfig, without loading its weights."""
+    return model_config_of(read_config(directory))
+
+
 def set_gripper_output(directory: Path, mode: str) -> str:
     """Set a checkpoint's ModelConfig.gripper_output (inference only: how the gripper entry of its
     chunks is executed; the weights are untouched) and return the previous value.  config.json is
     rewritten through a temporary file, so a crash leaves the old one or the new one."""
     directory = Path(directory)
     config = read_config(directory)
+    cfg = model_config_of(config)
     try:
-        cfg = model_config_from_dict(config.get("model", {}))
         new = dataclasses.replace(cfg, gripper_output=mode)
-    except (ConfigError, TypeError) as exc:
+    except ConfigError as exc:
         raise CheckpointMismatchError("model.gripper_output", str(exc)) from exc
     config["model"] = to_dict(new)
     tmp = directory / (CONFIG_FILE + ".tmp")
@@ -81,10 +95,7 @@ def load_checkpoint(directory: Path, expect: ModelConfig | None = None) -> tuple
 
     directory = Path(directory)
     config = read_config(directory)
-    try:
-        cfg = model_config_from_dict(config.get("model", {}))
-    except (ConfigError, TypeError) as exc:
-        raise CheckpointMismatchError("model", str(exc)) from exc
+    cfg = model_config_of(config)
     if expect is not None:
         for f in dataclasses.fields(ModelConfig):
             a, b = getattr(cfg, f.name), getattr(expect, f.name)

@@ -300,13 +300,12 @@ def _offline_eval(args: argparse.Namespace) -> int:
 
 
 def _gripper_output(args: argparse.Namespace) -> int:
-    from policy.checkpoint import read_config, set_gripper_output
-    from policy.config import model_config_from_dict
+    from policy.checkpoint import read_model_config, set_gripper_output
     from policy.errors import PolicyError
 
     try:
         if args.mode is None:
-            before = after = model_config_from_dict(read_config(Path(args.checkpoint)).get("model", {})).gripper_output
+            before = after = read_model_config(Path(args.checkpoint)).gripper_output
         else:
             before, after = set_gripper_output(Path(args.checkpoint), args.mode), args.mode
     except (PolicyError, OSError, ValueError) as exc:
