@@ -294,6 +294,15 @@ def load_efficientnet_lite(variant: str = "lite0", fold_batchnorm: bool = True) 
     return model
 
 
+def channels_last(model: EfficientNetLite) -> EfficientNetLite:
+    """`model` with its weights channels-last, converted on the first call only: a converted
+    module is left untouched, so threads may encode with it at once (policy.feature_cache)."""
+    if not getattr(model, "_channels_last", False):
+        model.to(memory_format=torch.channels_last)
+        model._channels_last = True
+    return model
+
+
 def trunk_tokens(trunk_map: torch.Tensor) -> torch.Tensor:
     """(N, C, h, w) trunk map → (N, h·w, C) tokens, fp16: the layout and rounding of the feature
     cache, which every consumer of live images (cloud backbone, edge z_t, evaluator) reproduces."""
@@ -307,7 +316,7 @@ def encode_images(model: EfficientNetLite, images_uint8: np.ndarray, batch_size:
 
     Runs channels-last in batches of 16: the fastest layout for depthwise convs on this CPU
     (≈ 4 ms/image vs ≈ 5 ms NCHW, 2 threads, measured 2026-12-14)."""
-    model = model.to(memory_format=torch.channels_last)
+    model = channels_last(model)
     tokens, pooled = [], []
     for start in range(0, len(images_uint8), batch_size):
         x = model.preprocess(torch.from_numpy(np.ascontiguousarray(images_uint8[start:start + batch_size])))
@@ -323,7 +332,7 @@ def encode_map_tokens(model: EfficientNetLite, images_uint8: np.ndarray, stride:
                       ) -> np.ndarray:
     """(N, H, W, 3) uint8 images → (N, (H/stride)·(W/stride), C) fp16 tokens of the trunk map at
     output `stride` (`EfficientNetLite.trunk_maps`), channels-last in batches as `encode_images`."""
-    model = model.to(memory_format=torch.channels_last)
+    model = channels_last(model)
     out = []
     for start in range(0, len(images_uint8), batch_size):
         x = model.preprocess(torch.from_numpy(np.ascontiguousarray(images_uint8[start:start + batch_size])))

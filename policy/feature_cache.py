@@ -15,7 +15,9 @@ import hashlib
 import json
 import logging
 import os
+import threading
 from collections.abc import Callable, Sequence
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Protocol
@@ -27,6 +29,9 @@ from policy.errors import DemoDataError
 
 logger = logging.getLogger(__name__)
 
+#: torch intra-op threads each cache entry is encoded with, whatever the caller's count
+#: (build_cache runs one episode per thread instead); recorded in every entry as `encode_threads`.
+ENCODE_THREADS = 1
 
 
 class ImageFrames(Protocol):
@@ -158,7 +163,7 @@ def build_cache(d: DemoArraysLike, token_variants: Sequence[str], pooled_variant
     import torch
     from tqdm import tqdm
 
-    from policy.efficientnet_lite import encode_images, encode_map_tokens, load_efficientnet_lite
+    from policy.efficientnet_lite import channels_last, encode_images, encode_map_tokens, load_efficientnet_lite
 
     validate_demos(d)
     root = root or default_cache_root()
@@ -166,28 +171,51 @@ def build_cache(d: DemoArraysLike, token_variants: Sequence[str], pooled_variant
     bounds = list(zip(starts, np.r_[starts[1:], len(d.episode)]))
     keys = [episode_key(d, int(d.episode[a]), np.arange(a, b)) for a, b in bounds]
 
+    workers = max(1, torch.get_num_threads())
+
     def fill(folder: Path, variant: str, cam: str, desc: str,
              encode: Callable[[Any, np.ndarray], dict[str, np.ndarray]]) -> None:
-        """Encode and store every episode whose entry `folder` lacks (written atomically)."""
+        """Encode and store every episode whose entry `folder` lacks (written atomically), one
+        episode per thread at one torch thread each: an entry's bits then do not depend on the
+        caller's thread count (at two intra-op threads 2–3e-4 of the fp16 entries differed,
+        bench/cache_threads.py), and `workers` threads still use the cores."""
         folder.mkdir(parents=True, exist_ok=True)
         todo = [i for i, k in enumerate(keys) if not (folder / f"{k}.npz").exists()]
         if not todo:
             return
-        model = load_efficientnet_lite(variant)
+        model = channels_last(load_efficientnet_lite(variant))
         images = getattr(d, cam)
-        with torch.inference_mode():
-            for i in tqdm(todo, desc=desc, disable=not progress, unit="episode"):
-                a, b = bounds[i]
-                tmp = folder / f"{keys[i]}.tmp.npz"
-                np.savez(tmp, **encode(model, images[a:b]))
-                os.replace(tmp, folder / f"{keys[i]}.npz")
-        logger.info("%s: %d new episodes in %s", desc, len(todo), folder)
+
+        def one(i: int) -> None:
+            torch.set_num_threads(ENCODE_THREADS)  # this OS thread's intra-op pool (OpenMP is per thread)
+            a, b = bounds[i]
+            with torch.inference_mode():
+                out = encode(model, images[a:b])
+            tmp = folder / f"{keys[i]}.tmp{threading.get_ident()}.npz"
+            np.savez(tmp, **out, encode_threads=np.int64(ENCODE_THREADS))
+            os.replace(tmp, folder / f"{keys[i]}.npz")
+
+        before = torch.get_num_threads()
+        try:
+            with ThreadPoolExecutor(max_workers=workers) as pool:
+                for _ in tqdm(pool.map(one, todo), total=len(todo), desc=desc, disable=not progress,
+                              unit="episode"):
+                    pass
+        finally:
+            torch.set_num_threads(before)
+        logger.info("%s: %d new episodes in %s (%d threads at %d torch thread each)",
+                    desc, len(todo), folder, workers, ENCODE_THREADS)
 
     def load(folder: Path, name: str) -> np.ndarray:
-        parts = []
+        parts, unpinned = [], 0
         for k in keys:
             with np.load(folder / f"{k}.npz", allow_pickle=False) as z:
                 parts.append(z[name])
+                unpinned += "encode_threads" not in z.files
+        if unpinned:
+            logger.warning("%s: %d of %d entries were encoded before the cache fixed its torch thread "
+                           "count, so a rebuild may differ from them in ~3e-4 of their fp16 values; "
+                           "delete the folder to rebuild it", folder, unpinned, len(keys))
         return np.concatenate(parts)
 
     def tokens_and_pooled(model: Any, images: np.ndarray) -> dict[str, np.ndarray]:

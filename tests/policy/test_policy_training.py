@@ -64,6 +64,38 @@ def test_cache_encodes_only_the_cameras_a_config_reads(synthetic_demos, tmp_path
     assert not (tmp_path / "lite0_wrist").exists()
 
 
+def test_cache_entries_do_not_depend_on_the_callers_thread_count(synthetic_demos, tmp_path, caplog) -> None:
+    """At two torch threads the cache encodes two episodes at once, each at one intra-op thread:
+    the entries are bit for bit a one-thread build's, each says so, and the count is restored.
+    An entry without the record (built before) is still loaded, with a warning."""
+    from policy.feature_cache import ENCODE_THREADS, build_cache
+
+    kw = dict(cameras=("agentview",), progress=False, map16_variants=("lite0",), map16_cameras=("agentview",))
+    one = build_cache(synthetic_demos, ["lite0"], ["lite0"], root=tmp_path / "one", **kw)
+    before = torch.get_num_threads()
+    torch.set_num_threads(2)
+    try:
+        two = build_cache(synthetic_demos, ["lite0"], ["lite0"], root=tmp_path / "two", **kw)
+        assert torch.get_num_threads() == 2
+    finally:
+        torch.set_num_threads(before)
+    for table in ("tokens", "pooled", "tokens16"):
+        a, b = getattr(one, table)["lite0/agentview"], getattr(two, table)["lite0/agentview"]
+        assert a.dtype == np.float16 and np.array_equal(a, b), table
+    entries = sorted((tmp_path / "two" / "lite0_agentview").glob("*.npz"))
+    assert len(entries) == 6 and not list((tmp_path / "two" / "lite0_agentview").glob("*.tmp*"))
+    for e in entries:
+        with np.load(e) as z:
+            assert int(z["encode_threads"]) == ENCODE_THREADS
+    with np.load(entries[0]) as z:
+        legacy = {k: z[k] for k in z.files if k != "encode_threads"}
+    np.savez(entries[0], **legacy)
+    with caplog.at_level("WARNING", logger="policy.feature_cache"):
+        again = build_cache(synthetic_demos, ["lite0"], ["lite0"], root=tmp_path / "two", **kw)
+    assert np.array_equal(again.tokens["lite0/agentview"], one.tokens["lite0/agentview"])
+    assert "1 of 6 entries were encoded before the cache fixed its torch thread count" in caplog.text
+
+
 def test_train_two_steps_then_resume_equals_straight_run(data, tmp_path) -> None:
     cfg2 = dataclasses.replace(preset("single_path"), steps=2, **STEPS)
     cfg4 = dataclasses.replace(cfg2, steps=4)
