@@ -206,13 +206,16 @@ def build_cache(d: DemoArraysLike, token_variants: Sequence[str], pooled_variant
         logger.info("%s: %d new episodes in %s (%d threads at %d torch thread each)",
                     desc, len(todo), folder, workers, ENCODE_THREADS)
 
+    warned: set[Path] = set()
+
     def load(folder: Path, name: str) -> np.ndarray:
         parts, unpinned = [], 0
         for k in keys:
             with np.load(folder / f"{k}.npz", allow_pickle=False) as z:
                 parts.append(z[name])
                 unpinned += "encode_threads" not in z.files
-        if unpinned:
+        if unpinned and folder not in warned:
+            warned.add(folder)
             logger.warning("%s: %d of %d entries were encoded before the cache fixed its torch thread "
                            "count, so a rebuild may differ from them in ~3e-4 of their fp16 values; "
                            "delete the folder to rebuild it", folder, unpinned, len(keys))

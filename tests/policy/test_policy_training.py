@@ -93,7 +93,7 @@ def test_cache_entries_do_not_depend_on_the_callers_thread_count(synthetic_demos
     with caplog.at_level("WARNING", logger="policy.feature_cache"):
         again = build_cache(synthetic_demos, ["lite0"], ["lite0"], root=tmp_path / "two", **kw)
     assert np.array_equal(again.tokens["lite0/agentview"], one.tokens["lite0/agentview"])
-    assert "1 of 6 entries were encoded before the cache fixed its torch thread count" in caplog.text
+    assert caplog.text.count("1 of 6 entries were encoded before the cache fixed its torch thread count") == 1
 
 
 def test_train_two_steps_then_resume_equals_straight_run(data, tmp_path) -> None:
