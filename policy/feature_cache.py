@@ -191,17 +191,17 @@ def build_cache(d: DemoArraysLike, token_variants: Sequence[str], pooled_variant
             a, b = bounds[i]
             with torch.inference_mode():
                 out = encode(model, images[a:b])
-            tmp = folder / f"{keys[i]}.tmp{threading.get_ident()}.npz"
+            tmp = folder / f"{keys[i]}.tmp{os.getpid()}-{threading.get_ident()}.npz"
             np.savez(tmp, **out, encode_threads=np.int64(ENCODE_THREADS))
             os.replace(tmp, folder / f"{keys[i]}.npz")
 
         before = torch.get_num_threads()
+        pool = ThreadPoolExecutor(max_workers=workers)
         try:
-            with ThreadPoolExecutor(max_workers=workers) as pool:
-                for _ in tqdm(pool.map(one, todo), total=len(todo), desc=desc, disable=not progress,
-                              unit="episode"):
-                    pass
-        finally:
+            for _ in tqdm(pool.map(one, todo), total=len(todo), desc=desc, disable=not progress, unit="episode"):
+                pass
+        finally:  # on an error or Ctrl-C, the episodes not started are dropped, not encoded first
+            pool.shutdown(wait=True, cancel_futures=True)
             torch.set_num_threads(before)
         logger.info("%s: %d new episodes in %s (%d threads at %d torch thread each)",
                     desc, len(todo), folder, workers, ENCODE_THREADS)

@@ -96,6 +96,38 @@ def test_cache_entries_do_not_depend_on_the_callers_thread_count(synthetic_demos
     assert caplog.text.count("1 of 6 entries were encoded before the cache fixed its torch thread count") == 1
 
 
+def test_cache_build_error_stops_the_episodes_not_started(synthetic_demos, tmp_path, monkeypatch) -> None:
+    """An encoding error surfaces without the rest of the folder's episodes being started first
+    (6 here; two threads; the later calls take 0.5 s, so at most the ones in flight run)."""
+    import threading
+    import time
+
+    import policy.efficientnet_lite as lite
+    from policy.feature_cache import build_cache
+
+    calls: list[int] = []
+    lock = threading.Lock()
+
+    def broken(*args, **kwargs):
+        with lock:
+            calls.append(1)
+            n = len(calls)
+        if n > 1:
+            time.sleep(0.5)
+        raise RuntimeError("encoder broke")
+
+    monkeypatch.setattr(lite, "encode_images", broken)
+    before = torch.get_num_threads()
+    torch.set_num_threads(2)
+    try:
+        with pytest.raises(RuntimeError, match="encoder broke"):
+            build_cache(synthetic_demos, ["lite0"], ["lite0"], cameras=("agentview",), root=tmp_path, progress=False)
+    finally:
+        torch.set_num_threads(before)
+    assert not list((tmp_path / "lite0_agentview").glob("*"))
+    assert len(calls) <= 4, calls
+
+
 def test_train_two_steps_then_resume_equals_straight_run(data, tmp_path) -> None:
     cfg2 = dataclasses.replace(preset("single_path"), steps=2, **STEPS)
     cfg4 = dataclasses.replace(cfg2, steps=4)
