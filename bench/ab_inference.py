@@ -22,6 +22,10 @@ torch thread).  Variants:
           expert's close_steps), then the head's own again.  The expert closes after 25 steps in
           "descend" whatever the distance; a memoryless head cannot count, so it hovers with
           "close in 2-3 steps" forever.  `dwellcloseN`: the close only
+  ens:DIR[,DIR...]  an ensemble of heads: the `--ckpt` checkpoint and these, all of one
+          ModelConfig, read the same frozen-trunk features; each runs its own backbone and head,
+          and the executed chunk is the mean of their denormalised chunks, the gripper then executed
+          as their gripper_output says.  Records keep the first checkpoint's digest: use its own --out
   te      ACT-style temporal ensembling of the vision head's chunks: the executed action is the
           weighted mean of the predictions for this step from the last chunk_len queries,
           weight exp(−m·i) with i = 0 the oldest (ACT's m = 0.01; `te0.1` sets m = 0.1)
@@ -121,6 +125,54 @@ def patch(variant: str) -> None:
 
         ro._answer = answer_dwell  # type: ignore[assignment]
         return
+    if variant.startswith("ens:"):
+        from pathlib import Path
+
+        from policy.checkpoint import load_checkpoint
+
+        dirs = [d for d in variant[4:].split(",") if d]
+        if not dirs:
+            raise SystemExit(f"variant {variant!r}: expected ens:DIR[,DIR...]")
+        init, encode_one, act_one = ro.PolicyRunner.__init__, ro.PolicyRunner.encode, ro.PolicyRunner.act
+
+        def init_ens(self: Any, *args: Any, **kwargs: Any) -> None:
+            init(self, *args, **kwargs)
+            self.members = [self.model]
+            for d in dirs:
+                m, _ = load_checkpoint(Path(d))
+                if m.cfg != self.cfg:
+                    raise SystemExit(f"ensemble member {d}: its ModelConfig differs from {self.spec.checkpoint}'s")
+                self.members.append(m)
+
+        def with_model(self: Any, m: Any, fn: Any, *args: Any) -> np.ndarray:
+            first, self.model = self.model, m
+            try:
+                return fn(self, *args)
+            finally:
+                self.model = first
+
+        def encode_ens(self: Any, inputs: Any, langs: Any, proprio: Any) -> np.ndarray:
+            # (B, L, M·D): every member's backbone features side by side
+            return np.concatenate([with_model(self, m, encode_one, inputs, langs, proprio) for m in self.members], -1)
+
+        def act_ens(self: Any, h: np.ndarray, z: Any, proprio: Any) -> np.ndarray:
+            d = h.shape[-1] // len(self.members)
+            chunks = []
+            for i, m in enumerate(self.members):
+                m.output_actions = m.denormalize_actions  # each member's chunk in env units, gripper not yet executed
+                try:
+                    chunks.append(with_model(self, m, act_one, h[..., i * d:(i + 1) * d], z, proprio))
+                finally:
+                    del m.output_actions
+            out = np.mean(chunks, 0).astype(np.float32)
+            if self.cfg.gripper_output == "binary":
+                out[..., -1] = np.where(out[..., -1] >= 0.0, 1.0, -1.0)
+            return out
+
+        ro.PolicyRunner.__init__ = init_ens  # type: ignore[method-assign]
+        ro.PolicyRunner.encode = encode_ens  # type: ignore[method-assign]
+        ro.PolicyRunner.act = act_ens  # type: ignore[method-assign]
+        return
     if variant.startswith("te"):
         m = float(variant[2:] or 0.01)
         answer = ro._answer
@@ -140,7 +192,8 @@ def patch(variant: str) -> None:
 
         ro._answer = answer_ensembled  # type: ignore[assignment]
         return
-    raise SystemExit(f"variant {variant!r} unknown; valid: raw, jpeg, bin, gripK, gripmean, dwell[close][N], te[M]")
+    raise SystemExit(f"variant {variant!r} unknown; valid: raw, jpeg, bin, gripK, gripmean, dwell[close][N], "
+                     "ens:DIR[,DIR...], te[M]")
 
 
 def main(argv: list[str]) -> int:
