@@ -23,9 +23,9 @@ torch thread).  Variants:
           "descend" whatever the distance; a memoryless head cannot count, so it hovers with
           "close in 2-3 steps" forever.  `dwellcloseN`: the close only
   ens:DIR[,DIR...]  an ensemble of heads: the `--ckpt` checkpoint and these, all of one
-          ModelConfig, read the same frozen-trunk features; each runs its own backbone and head,
+          ModelConfig (but gripper_output: the first's is executed), read the same frozen-trunk features; each runs its own backbone and head,
           and the executed chunk is the mean of their denormalised chunks, the gripper then executed
-          as their gripper_output says.  Records keep the first checkpoint's digest: use its own --out
+          as the first's gripper_output says.  Records keep the first checkpoint's digest: use its own --out
   te      ACT-style temporal ensembling of the vision head's chunks: the executed action is the
           weighted mean of the predictions for this step from the last chunk_len queries,
           weight exp(−m·i) with i = 0 the oldest (ACT's m = 0.01; `te0.1` sets m = 0.1)
@@ -126,6 +126,7 @@ def patch(variant: str) -> None:
         ro._answer = answer_dwell  # type: ignore[assignment]
         return
     if variant.startswith("ens:"):
+        import dataclasses
         from pathlib import Path
 
         from policy.checkpoint import load_checkpoint
@@ -140,8 +141,9 @@ def patch(variant: str) -> None:
             self.members = [self.model]
             for d in dirs:
                 m, _ = load_checkpoint(Path(d))
-                if m.cfg != self.cfg:
-                    raise SystemExit(f"ensemble member {d}: its ModelConfig differs from {self.spec.checkpoint}'s")
+                if dataclasses.replace(m.cfg, gripper_output=self.cfg.gripper_output) != self.cfg:
+                    raise SystemExit(f"ensemble member {d}: its ModelConfig differs from {self.spec.checkpoint}'s "
+                                     "(beyond gripper_output, which the first checkpoint's decides)")
                 self.members.append(m)
 
         def with_model(self: Any, m: Any, fn: Any, *args: Any) -> np.ndarray:
