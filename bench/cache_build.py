@@ -24,6 +24,7 @@ from pathlib import Path
 from typing import Any
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+from cache_threads import thread_counts  # noqa: E402  (this script's folder is on sys.path)
 
 
 def same_entries(a: Path, b: Path) -> tuple[int, int]:
@@ -54,12 +55,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--reference", default=None, help="a cache folder to compare the entries with")
     ap.add_argument("--json", action="store_true", help="print one JSON object instead of lines")
     args = ap.parse_args(argv)
-    try:
-        counts = [int(t) for t in args.threads.split(",") if t.strip()]
-    except ValueError:
-        ap.error(f"--threads {args.threads!r}: expected comma-separated integers, e.g. 1,2")
-    if not counts or min(counts) < 1 or args.episodes < 1 or args.rounds < 1:
-        ap.error("--threads needs counts >= 1; --episodes and --rounds >= 1")
+    counts = thread_counts(ap, args.threads)
+    if args.episodes < 1 or args.rounds < 1:
+        ap.error("--episodes and --rounds must be >= 1")
     import torch
 
     from policy.feature_cache import build_cache

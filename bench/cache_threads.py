@@ -21,6 +21,17 @@ from typing import Any
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 
+def thread_counts(ap: argparse.ArgumentParser, text: str, at_least: int = 1) -> list[int]:
+    """`--threads` "1,2" → [1, 2]; a bad value exits through `ap.error` naming the flag."""
+    try:
+        counts = [int(t) for t in text.split(",") if t.strip()]
+    except ValueError:
+        ap.error(f"--threads {text!r}: expected comma-separated integers, e.g. 1,2")
+    if len(counts) < at_least or min(counts, default=0) < 1:
+        ap.error(f"--threads {text!r}: needs at least {at_least} count(s), each >= 1")
+    return counts
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--demos", default="data/demos/pick_cube_left_of_bowl_onto_plate",
@@ -29,12 +40,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--threads", default="1,2", help="comma-separated torch thread counts; the first is the reference")
     ap.add_argument("--json", action="store_true", help="print one JSON object instead of lines")
     args = ap.parse_args(argv)
-    try:
-        counts = [int(t) for t in args.threads.split(",") if t.strip()]
-    except ValueError:
-        ap.error(f"--threads {args.threads!r}: expected comma-separated integers, e.g. 1,2")
-    if len(counts) < 2 or min(counts) < 1 or args.frames < 1:
-        ap.error("--threads needs at least two counts >= 1, --frames >= 1")
+    counts = thread_counts(ap, args.threads, at_least=2)
+    if args.frames < 1:
+        ap.error("--frames must be >= 1")
     import numpy as np
     import torch
 
