@@ -23,9 +23,10 @@ torch thread).  Variants:
           "descend" whatever the distance; a memoryless head cannot count, so it hovers with
           "close in 2-3 steps" forever.  `dwellcloseN`: the close only
   ens:DIR[,DIR...]  an ensemble of heads: the `--ckpt` checkpoint and these, all of one
-          ModelConfig (but gripper_output: the first's is executed), read the same frozen-trunk features; each runs its own backbone and head,
-          and the executed chunk is the mean of their denormalised chunks, the gripper then executed
-          as the first's gripper_output says.  Records keep the first checkpoint's digest: use its own --out
+          ModelConfig but for gripper_output, read the same frozen-trunk features; each runs its
+          own backbone and head, and the executed chunk is the mean of their denormalised chunks,
+          the gripper then executed as the first checkpoint's gripper_output says.  Records keep
+          the first checkpoint's digest: give the run its own --out
   te      ACT-style temporal ensembling of the vision head's chunks: the executed action is the
           weighted mean of the predictions for this step from the last chunk_len queries,
           weight exp(−m·i) with i = 0 the oldest (ACT's m = 0.01; `te0.1` sets m = 0.1)
