@@ -130,6 +130,8 @@ def patch(variant: str) -> None:
         import dataclasses
         from pathlib import Path
 
+        import torch
+
         from policy.checkpoint import load_checkpoint
 
         dirs = [d for d in variant[4:].split(",") if d]
@@ -167,10 +169,7 @@ def patch(variant: str) -> None:
                     chunks.append(with_model(self, m, act_one, h[..., i * d:(i + 1) * d], z, proprio))
                 finally:
                     del m.output_actions
-            out = np.mean(chunks, 0).astype(np.float32)
-            if self.cfg.gripper_output == "binary":
-                out[..., -1] = np.where(out[..., -1] >= 0.0, 1.0, -1.0)
-            return out
+            return self.model.execute_gripper(torch.from_numpy(np.mean(chunks, 0).astype(np.float32))).numpy()
 
         ro.PolicyRunner.__init__ = init_ens  # type: ignore[method-assign]
         ro.PolicyRunner.encode = encode_ens  # type: ignore[method-assign]

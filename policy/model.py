@@ -81,10 +81,12 @@ class PolicyModel(nn.Module):
         return (n.clamp(-1.0, 1.0) + 1.0) * 0.5 * (self.action_q99 - self.action_q01) + self.action_q01
 
     def output_actions(self, n: torch.Tensor) -> torch.Tensor:
-        """Normalised (…, T, A) chunks → what is executed: denormalised, and with
-        `cfg.gripper_output == "binary"` the gripper entry (the last) replaced by its sign, +1 (close)
-        where it is ≥ 0, else −1 (open)."""
-        a = self.denormalize_actions(n)
+        """Normalised (…, T, A) chunks → what is executed: denormalised, then `execute_gripper`."""
+        return self.execute_gripper(self.denormalize_actions(n))
+
+    def execute_gripper(self, a: torch.Tensor) -> torch.Tensor:
+        """Denormalised (…, T, A) chunks with `cfg.gripper_output == "binary"`: the gripper entry (the
+        last) replaced by its sign, +1 (close) where it is ≥ 0, else −1 (open); "continuous": as is."""
         if self.cfg.gripper_output == "binary":
             a = a.clone()
             a[..., -1] = torch.where(a[..., -1] >= 0.0, 1.0, -1.0)
