@@ -28,6 +28,12 @@ PRESETS: dict[str, SweepPreset] = {
     "full": SweepPreset(("cloudedge",) + BASELINES, ("spatial", "object", "goal", "long"), D_MAX_VALUES, 5, (0, 1, 2),
                         "CloudEdge (3 eval seeds) + 3 baselines × 4 suites × 8 d_max × 5 episodes per task "
                         "(20 per suite per point)"),
+    # the recipe gate of docs/training.md: 160 CloudEdge episodes per head on the two suites where
+    # heads succeed often enough to differ; sweep each head with --ckpt cloudedge=DIR, then
+    # `cloudedge eval compare` (several training seeds per recipe: NAME=DIR,DIR,DIR)
+    "gate": SweepPreset(("cloudedge",), ("spatial", "goal"), (0, 10), 5, (0, 1),
+                        "CloudEdge only × spatial, goal × d_max {0,10} × 5 episodes per task × eval seeds {0,1} "
+                        "(160 episodes: the recipe gate of docs/training.md; compare heads with `eval compare`)"),
     "ablation": SweepPreset(("cloudedge", "ablate_no_vision", "ablate_large_encoder", "ablate_fresh_only",
                              "ablate_stale_only", "ablate_both"), ("object",), (10,), 5, (0,),
                             "Table 2a: every ablation config on the object suite at d_max=10, 5 episodes per task"),

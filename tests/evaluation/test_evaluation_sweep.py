@@ -190,3 +190,20 @@ def test_records_carry_the_gripper_output_and_a_resume_refuses_the_other(tiny_ch
     assert run_sweep(one, tmp_path / "b", progress=False)["ran"] == 1
     (rec,) = read_records(tmp_path / "b" / RESULTS_FILE)
     assert rec["gripper_output"] == "binary"
+
+
+def test_gate_preset_is_the_documented_recipe_gate() -> None:
+    """`--preset gate` plans the 160 episodes the gates of docs/training.md ran with explicit flags
+    (`--methods cloudedge --suites spatial,goal --d-max 0,10 --episodes 5 --seeds 0,1`)."""
+    from evaluation.methods import resolve_methods
+    from evaluation.presets import get_preset
+    from evaluation.sweep import plan
+
+    pre = get_preset("gate")
+    cfg = SweepConfig(methods=tuple(resolve_methods(list(pre.methods), cloudedge_seeds=pre.cloudedge_seeds)),
+                      suites=pre.suites, d_max=pre.d_max, episodes_per_task=pre.episodes_per_task)
+    flags = SweepConfig(methods=tuple(resolve_methods(["cloudedge"], cloudedge_seeds=(0, 1))),
+                        suites=("spatial", "goal"), d_max=(0, 10), episodes_per_task=5)
+    keys = [record_key({"method": m.name, **j.to_dict()}) for m, j in plan(cfg)]
+    assert len(keys) == len(set(keys)) == 160
+    assert keys == [record_key({"method": m.name, **j.to_dict()}) for m, j in plan(flags)]
