@@ -1,6 +1,7 @@
 """Resumable results store: one JSON line per finished episode, keyed by
 (method, suite, task, d_max, seed, episode).  Appended and flushed after every episode, so an
-interrupted sweep loses at most the episodes in flight; a restarted sweep skips finished keys."""
+interrupted sweep loses at most the episodes in flight (a line torn by a killed writer is moved to
+results.jsonl.torn before the next append); a restarted sweep skips finished keys."""
 
 from __future__ import annotations
 
@@ -47,6 +48,7 @@ class ResultsStore:
         key = record_key(record, self.key_fields)
         if self._fh is None:
             self.path.parent.mkdir(parents=True, exist_ok=True)
+            _end_on_a_whole_line(self.path)
             self._fh = open(self.path, "a")
         self._fh.write(json.dumps(record, sort_keys=True) + "\n")
         self._fh.flush()
@@ -62,6 +64,31 @@ class ResultsStore:
 
     def __exit__(self, *exc: object) -> None:
         self.close()
+
+
+def _end_on_a_whole_line(path: Path) -> None:
+    """Before appending: a last line without its newline gets one if it is a whole record, and is
+    otherwise (a writer killed mid-line) moved to PATH.torn, so the next record starts a line of
+    its own instead of being glued to the torn one."""
+    if not path.exists():
+        return
+    data = path.read_bytes()
+    if not data or data.endswith(b"\n"):
+        return
+    cut = data.rfind(b"\n") + 1
+    tail = data[cut:]
+    try:
+        json.loads(tail)
+    except (json.JSONDecodeError, UnicodeDecodeError):
+        side = path.with_name(path.name + ".torn")
+        with open(side, "ab") as fh:
+            fh.write(tail + b"\n")
+        with open(path, "rb+") as fh:
+            fh.truncate(cut)
+        logger.warning("%s: moved a torn last line (%d bytes) to %s before appending", path, len(tail), side)
+        return
+    with open(path, "ab") as fh:
+        fh.write(b"\n")
 
 
 def read_records(path: Path, key_fields: tuple[str, ...] = KEY_FIELDS) -> Iterator[dict[str, Any]]:
