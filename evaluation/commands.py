@@ -62,7 +62,8 @@ def _register_sweep(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--envs-per-worker", type=int, default=6, help="episodes stepped together per worker (default 6)")
     p.add_argument("--out", default=None, help="results dir (default runs/eval/<preset>)")
     p.add_argument("--no-report", action="store_true", help="do not write tables/plots after the sweep")
-    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument("--no-progress", action="store_true",
+                   help="no progress bar: a log line with the count, rate and ETA every 5 min instead")
     p.add_argument("--json", action="store_true", help="print the run summary as JSON")
     p.set_defaults(handler=_sweep)
 

@@ -17,6 +17,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from common.progress_log import ProgressLog
 from evaluation.delay import D_MAX_VALUES, check_d_max
 from evaluation.errors import EvalConfigError, WorkerError
 from evaluation.methods import MethodSpec
@@ -128,6 +129,8 @@ def run_sweep(cfg: SweepConfig, out_dir: Path, progress: bool = True,
         logger.info("sweep: %d episodes planned, %d already stored, %d to run", len(all_jobs), skipped, len(todo))
         bar = tqdm(total=len(all_jobs), initial=skipped, desc="sweep", unit="ep", disable=not progress,
                    dynamic_ncols=True, file=sys.stderr)
+        # without the bar (--no-progress, a nohup'd sweep), a log line every few minutes instead
+        lines = None if progress else ProgressLog(logger, "sweep", len(all_jobs), skipped)
         done = 0
         steps = 0
 
@@ -137,6 +140,8 @@ def run_sweep(cfg: SweepConfig, out_dir: Path, progress: bool = True,
             done += 1
             steps += int(rec["steps"])
             bar.update(1)
+            if lines is not None:
+                lines.update()
             bar.set_postfix(method=rec["method"], d=rec["d_max"], steps_s=f"{steps / max(1e-9, time.monotonic() - t0):.0f}")
             if on_record is not None:
                 on_record(rec)

@@ -4,6 +4,7 @@ and the same through worker processes and the CLI."""
 from __future__ import annotations
 
 import json
+import logging
 import subprocess
 import sys
 from pathlib import Path
@@ -27,7 +28,7 @@ def _cfg(ckpts: dict[str, Path], workers: int) -> SweepConfig:
                        max_steps=4, workers=workers, envs_per_worker=2, group_size=2)
 
 
-def test_interrupted_sweep_resumes_without_redoing_episodes(tiny_checkpoints, tmp_path) -> None:
+def test_interrupted_sweep_resumes_without_redoing_episodes(tiny_checkpoints, tmp_path, caplog) -> None:
     cfg = _cfg(tiny_checkpoints, workers=0)  # 2 methods: (2 + 1 seeds) × 2 d_max = 6 episodes
     seen: list[tuple] = []
 
@@ -40,7 +41,10 @@ def test_interrupted_sweep_resumes_without_redoing_episodes(tiny_checkpoints, tm
         run_sweep(cfg, tmp_path, progress=False, on_record=stop_after_three)
     assert len(list(read_records(tmp_path / RESULTS_FILE))) == 3
     again: list[tuple] = []
-    result = run_sweep(cfg, tmp_path, progress=False, on_record=lambda r: again.append(record_key(r)))
+    with caplog.at_level(logging.INFO, logger="evaluation.sweep"):
+        result = run_sweep(cfg, tmp_path, progress=False, on_record=lambda r: again.append(record_key(r)))
+    # without the bar the progress is logged; its last line says the sweep finished
+    assert any(r.getMessage().startswith("sweep: 6/6 (100.0 %), 3 this run") for r in caplog.records)
     assert result["planned"] == 6 and result["skipped"] == 3 and result["ran"] == 3
     assert not set(again) & set(seen)
     records = list(read_records(tmp_path / RESULTS_FILE))
