@@ -4,7 +4,9 @@ dynamic, added RTT 0 / 400 / 1000 ms (netem profiles rtt0 / rtt400 / rtt1000), C
 single-path baseline (the runtime's other edge policy), N trials each.
 
 One process set per (policy, RTT, variant) runs its N episodes back to back; every trial lands in
-runtime.jsonl (keyed by policy, variant, rtt_ms, episode), so a re-run resumes."""
+runtime.jsonl (keyed by policy, variant, rtt_ms, episode), so a re-run resumes; each record names
+the weights it ran (checkpoint, weights_sha, weights_file_sha, gripper_output), and a resume with
+other weights is refused."""
 
 from __future__ import annotations
 
@@ -15,7 +17,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable
 
-from evaluation.errors import EvalConfigError, EvaluationError
+from evaluation.errors import EvalConfigError, EvaluationError, ResultsStoreError
 from evaluation.store import ResultsStore
 
 logger = logging.getLogger(__name__)
@@ -53,6 +55,9 @@ class RuntimeConfig:
         for v in self.variants:
             if v not in VARIANTS:
                 raise EvalConfigError(f"variant {v!r} unknown; valid: {list(VARIANTS)}")
+        for p, _ in self.checkpoints:
+            if p not in POLICIES:
+                raise EvalConfigError(f"--ckpt {p}=…: policy {p!r} unknown; valid: {list(POLICIES)}")
         if self.trials < 1 or self.ttl_ms < 1:
             raise EvalConfigError("trials and ttl_ms must be >= 1")
 
@@ -112,6 +117,48 @@ def run_cell(policy: str, rtt_ms: int, variant: str, episodes: list[int], cfg: R
     return out
 
 
+def policy_checkpoint(policy: str, cfg: RuntimeConfig) -> Path:
+    """The checkpoint dir a policy's processes load (its --ckpt, else the cloud's default)."""
+    from cloud_server.config import POLICY_CHECKPOINTS
+
+    return Path(dict(cfg.checkpoints).get(policy, POLICY_CHECKPOINTS[policy]))
+
+
+def policy_weights(policy: str, cfg: RuntimeConfig) -> dict[str, Any]:
+    """What a trial record says about the weights it ran: checkpoint dir, the tensors' and the
+    file's digests (evaluation.weights_id) and how the gripper entry is executed."""
+    from evaluation.weights_id import checkpoint_id
+    from policy.checkpoint import read_model_config
+
+    ckpt = policy_checkpoint(policy, cfg)
+    if not (ckpt / "config.json").is_file():
+        raise EvalConfigError(f"policy {policy}: checkpoint {ckpt} has no config.json; pass --ckpt {policy}=DIR")
+    ident = checkpoint_id(ckpt)
+    return {"checkpoint": str(ckpt), "weights_sha": ident.tensors, "weights_file_sha": ident.file,
+            "gripper_output": read_model_config(ckpt).gripper_output}
+
+
+def check_resume(policy: str, weights: dict[str, Any], stored: list[dict[str, Any]], path: Path) -> None:
+    """Refuse to add trials of `policy` to stored ones run with other weights or another gripper
+    execution; trials made before records named their weights (twenty-first session) are taken
+    to be this checkpoint's, with a warning."""
+    from evaluation.weights_id import WeightsId, record_id
+
+    now = WeightsId(weights["weights_sha"], weights["weights_file_sha"])
+    named = [r for r in stored if record_id(r) is not None]
+    other = sorted({str(record_id(r)) for r in named if not record_id(r).same_as(now)})  # type: ignore[union-attr]
+    if other:
+        raise ResultsStoreError(f"{path}: policy {policy} has trials from weights {other}, its checkpoint "
+                                f"{weights['checkpoint']} is now {now}; use another --out")
+    grippers = {r["gripper_output"] for r in named}
+    if grippers - {weights["gripper_output"]}:
+        raise ResultsStoreError(f"{path}: policy {policy} has trials with gripper_output {sorted(grippers)}, its "
+                                f"checkpoint now says {weights['gripper_output']!r}; use another --out")
+    if len(named) < len(stored):
+        logger.warning("%s: %d stored %s trials name no weights (made before records carried them); they are "
+                       "taken to be %s's (%s)", path, len(stored) - len(named), policy, weights["checkpoint"], now)
+
+
 def run_runtime(cfg: RuntimeConfig, out_dir: Path, progress: bool = True,
                 on_record: Callable[[dict[str, Any]], None] | None = None) -> dict[str, Any]:
     from tqdm import tqdm
@@ -119,7 +166,10 @@ def run_runtime(cfg: RuntimeConfig, out_dir: Path, progress: bool = True,
     out_dir.mkdir(parents=True, exist_ok=True)
     t0 = time.monotonic()
     cells = [(p, r, v) for p in cfg.policies for r in cfg.rtt_ms for v in cfg.variants]
+    weights = {p: policy_weights(p, cfg) for p in cfg.policies}
     with ResultsStore(out_dir / "runtime.jsonl", RUNTIME_KEYS) as store:
+        for p in cfg.policies:
+            check_resume(p, weights[p], [r for r in store.records.values() if r["policy"] == p], store.path)
         bar = tqdm(total=len(cells) * cfg.trials, desc="runtime", unit="trial", disable=not progress,
                    dynamic_ncols=True)
         ran = 0
@@ -133,6 +183,7 @@ def run_runtime(cfg: RuntimeConfig, out_dir: Path, progress: bool = True,
                     run.append(todo[len(run)])
                 todo = todo[len(run):]
                 for rec in run_cell(p, r, v, run, cfg, out_dir / "logs" / f"{p}_{v}_rtt{r}"):
+                    rec.update(weights[p])
                     store.add(rec)
                     ran += 1
                     bar.update(1)

@@ -28,3 +28,40 @@ def test_table_and_store(tmp_path) -> None:
     table = runtime_table(list(again.records.values()))
     assert "| cloudedge | 80/70 (n=10) |" in table
     assert "| single-path | 0/not run (n=1) |" in table
+
+
+def test_ckpt_for_an_unknown_policy_is_refused() -> None:
+    with pytest.raises(EvalConfigError, match="--ckpt vlash"):
+        RuntimeConfig(checkpoints=(("vlash", "checkpoints/vlash"),))
+
+
+def test_trials_name_their_weights_and_a_resume_with_others_is_refused(tmp_path, caplog) -> None:
+    """Records carry checkpoint, weights digests and gripper_output; stored trials of other weights
+    or another gripper execution refuse the resume, trials from before records named weights warn."""
+    import logging
+    from pathlib import Path
+
+    from evaluation.errors import ResultsStoreError
+    from evaluation.runtime import check_resume, policy_weights
+    from evaluation.weights_id import checkpoint_id
+    from policy.checkpoint import read_model_config
+
+    cfg = RuntimeConfig()
+    w = policy_weights("single-path", cfg)
+    ident = checkpoint_id(Path("checkpoints/single_path"))
+    assert w == {"checkpoint": "checkpoints/single_path", "weights_sha": ident.tensors,
+                 "weights_file_sha": ident.file,
+                 "gripper_output": read_model_config(Path("checkpoints/single_path")).gripper_output}
+    trial = {"policy": "single-path", "variant": "static", "rtt_ms": 0, "episode": 0, "success": False}
+    path = tmp_path / "runtime.jsonl"
+    check_resume("single-path", w, [dict(trial, **w)], path)  # same weights: fine
+    with pytest.raises(ResultsStoreError, match="another --out"):
+        check_resume("single-path", w, [dict(trial, **dict(w, weights_sha="0123456789ab"))], path)
+    other_gripper = "continuous" if w["gripper_output"] == "binary" else "binary"
+    with pytest.raises(ResultsStoreError, match="gripper_output"):
+        check_resume("single-path", w, [dict(trial, **dict(w, gripper_output=other_gripper))], path)
+    with caplog.at_level(logging.WARNING, logger="evaluation.runtime"):
+        check_resume("single-path", w, [trial], path)
+    assert "1 stored single-path trials name no weights" in caplog.text
+    with pytest.raises(EvalConfigError, match="no config.json"):
+        policy_weights("cloudedge", RuntimeConfig(checkpoints=(("cloudedge", str(tmp_path)),)))
