@@ -17,6 +17,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable
 
+from common.progress_log import ProgressLog
 from evaluation.errors import EvalConfigError, EvaluationError, ResultsStoreError
 from evaluation.store import ResultsStore
 
@@ -172,6 +173,9 @@ def run_runtime(cfg: RuntimeConfig, out_dir: Path, progress: bool = True,
             check_resume(p, weights[p], [r for r in store.records.values() if r["policy"] == p], store.path)
         bar = tqdm(total=len(cells) * cfg.trials, desc="runtime", unit="trial", disable=not progress,
                    dynamic_ncols=True)
+        stored = sum(1 for p, r, v in cells for i in range(cfg.trials) if (p, v, r, i) in store)
+        # without the bar (--no-progress, nohup), a log line every few minutes instead
+        lines = None if progress else ProgressLog(logger, "runtime", len(cells) * cfg.trials, stored)
         ran = 0
         for p, r, v in cells:
             todo = [i for i in range(cfg.trials) if (p, v, r, i) not in store]
@@ -187,6 +191,8 @@ def run_runtime(cfg: RuntimeConfig, out_dir: Path, progress: bool = True,
                     store.add(rec)
                     ran += 1
                     bar.update(1)
+                    if lines is not None:
+                        lines.update()
                     bar.set_postfix(cell=f"{p}/{v}/rtt{r}")
                     if on_record:
                         on_record(rec)

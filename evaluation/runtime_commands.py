@@ -20,7 +20,8 @@ def register_runtime(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--max-steps", type=int, default=None, help="cap on steps per episode")
     p.add_argument("--ckpt", action="append", default=[], metavar="POLICY=DIR", help="checkpoint for a policy")
     p.add_argument("--out", default="runs/eval/runtime", help="output dir")
-    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument("--no-progress", action="store_true",
+                   help="no progress bar: a log line with the count, rate and ETA every 5 min instead")
     p.add_argument("--update-doc", default=None, help="markdown file whose <!-- BEGIN/END runtime-table --> block "
                    "to rewrite")
     p.add_argument("--json", action="store_true", help="print the result JSON")

@@ -65,3 +65,31 @@ def test_trials_name_their_weights_and_a_resume_with_others_is_refused(tmp_path,
     assert "1 stored single-path trials name no weights" in caplog.text
     with pytest.raises(EvalConfigError, match="no config.json"):
         policy_weights("cloudedge", RuntimeConfig(checkpoints=(("cloudedge", str(tmp_path)),)))
+
+
+def test_run_runtime_stores_named_trials_resumes_and_logs_progress(tmp_path, monkeypatch, caplog) -> None:
+    """The experiment loop with the process set replaced by a stand-in: every trial record gets
+    the weights of its policy, a re-run with more trials runs only the missing ones, and without
+    the bar the last progress line says it finished."""
+    import logging
+
+    import evaluation.runtime as rt
+
+    calls: list[tuple] = []
+
+    def fake_cell(policy, rtt_ms, variant, episodes, cfg, log_dir):
+        calls.append((policy, rtt_ms, variant, tuple(episodes)))
+        return [{"policy": policy, "variant": variant, "rtt_ms": rtt_ms, "episode": i, "success": i == 0,
+                 "steps": 3} for i in episodes]
+
+    monkeypatch.setattr(rt, "run_cell", fake_cell)
+    cfg = RuntimeConfig(policies=("single-path",), rtt_ms=(0,), variants=("static",), trials=2)
+    rt.run_runtime(cfg, tmp_path, progress=False)
+    with caplog.at_level(logging.INFO, logger="evaluation.runtime"):
+        out = rt.run_runtime(RuntimeConfig(policies=("single-path",), rtt_ms=(0,), variants=("static",), trials=3),
+                             tmp_path, progress=False)
+    assert calls == [("single-path", 0, "static", (0, 1)), ("single-path", 0, "static", (2,))]
+    assert out["ran"] == 1 and "| single-path | 33/not run (n=3) |" in out["table"]
+    records = list(ResultsStore(tmp_path / "runtime.jsonl", RUNTIME_KEYS).records.values())
+    assert {r["weights_sha"] for r in records} == {rt.policy_weights("single-path", cfg)["weights_sha"]}
+    assert any(r.getMessage().startswith("runtime: 3/3 (100.0 %), 1 this run") for r in caplog.records)
