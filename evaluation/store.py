@@ -1,7 +1,7 @@
 """Resumable results store: one JSON line per finished episode, keyed by
 (method, suite, task, d_max, seed, episode).  Appended and flushed after every episode, so an
 interrupted sweep loses at most the episodes in flight (a line torn by a killed writer is moved to
-results.jsonl.torn before the next append); a restarted sweep skips finished keys."""
+<file>.torn before the next append); a restarted sweep skips finished keys."""
 
 from __future__ import annotations
 
