@@ -146,12 +146,12 @@ def check_resume(policy: str, weights: dict[str, Any], stored: list[dict[str, An
     from evaluation.weights_id import WeightsId, record_id
 
     now = WeightsId(weights["weights_sha"], weights["weights_file_sha"])
-    named = [r for r in stored if record_id(r) is not None]
-    other = sorted({str(record_id(r)) for r in named if not record_id(r).same_as(now)})  # type: ignore[union-attr]
+    named = [(r, i) for r in stored if (i := record_id(r)) is not None]
+    other = sorted({str(i) for _, i in named if not i.same_as(now)})
     if other:
         raise ResultsStoreError(f"{path}: policy {policy} has trials from weights {other}, its checkpoint "
                                 f"{weights['checkpoint']} is now {now}; use another --out")
-    grippers = {r["gripper_output"] for r in named}
+    grippers = {r["gripper_output"] for r, _ in named}
     if grippers - {weights["gripper_output"]}:
         raise ResultsStoreError(f"{path}: policy {policy} has trials with gripper_output {sorted(grippers)}, its "
                                 f"checkpoint now says {weights['gripper_output']!r}; use another --out")

@@ -72,9 +72,13 @@ def _end_on_a_whole_line(path: Path) -> None:
     its own instead of being glued to the torn one."""
     if not path.exists():
         return
+    with open(path, "rb") as fh:  # the usual case costs one byte: the file ends on a newline
+        if fh.seek(0, 2) == 0:
+            return
+        fh.seek(-1, 2)
+        if fh.read(1) == b"\n":
+            return
     data = path.read_bytes()
-    if not data or data.endswith(b"\n"):
-        return
     cut = data.rfind(b"\n") + 1
     tail = data[cut:]
     try:
