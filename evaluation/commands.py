@@ -47,7 +47,8 @@ def _register_sweep(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--d-max", default=None, help="comma-separated d_max in steps (default: the preset's)")
     p.add_argument("--episodes", type=int, default=None, help="episodes per task per point (default: the preset's)")
     p.add_argument("--tasks-per-suite", type=int, default=0, help="use only the first N tasks of each suite (0 = all)")
-    p.add_argument("--seeds", default=None, help="CloudEdge evaluation seeds, comma-separated (default: the preset's)")
+    p.add_argument("--seeds", default=None, help="evaluation seeds of CloudEdge and the ablate_* methods, "
+                   "comma-separated (default: the preset's; the baselines run seed 0)")
     p.add_argument("--ckpt-root", default="checkpoints", help="where checkpoints/<method> live (default checkpoints)")
     p.add_argument("--ckpt", action="append", default=[], metavar="METHOD=DIR",
                    help="checkpoint dir for one method (repeatable), e.g. vlash=runs/eval/vlash "

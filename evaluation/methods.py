@@ -72,13 +72,24 @@ class MethodSpec:
         return cls(**d)
 
 
-ABLATIONS: tuple[tuple[str, str], ...] = (  # (name, Table 2a row label)
-    ("ablate_no_vision", "No vision encoder"),
-    ("ablate_both", "Lite0 edge encoder (default)"),
-    ("ablate_large_encoder", "Lite2 edge encoder"),
-    ("ablate_fresh_only", "L_fresh only"),
-    ("ablate_stale_only", "L_stale only"),
-    ("cloudedge", "L_fresh + L_stale (CloudEdge)"),
+ABLATION_LABELS: dict[str, str] = {  # the ablation methods' display names
+    "ablate_no_vision": "No vision encoder",
+    "ablate_both": "Lite0 edge encoder (default)",
+    "ablate_large_encoder": "Lite2 edge encoder",
+    "ablate_fresh_only": "L_fresh only",
+    "ablate_stale_only": "L_stale only",
+}
+
+# Table 2a's rows: (methods, row label), the first method that ran fills the row. The default-encoder
+# row and the both-losses row are one model, as in the paper: `ablate_both` is the `cloudedge` recipe,
+# so a sweep runs `cloudedge` once for both (older stores ran `ablate_both` as well).
+ABLATIONS: tuple[tuple[tuple[str, ...], str], ...] = (
+    (("ablate_no_vision",), "No vision encoder"),
+    (("ablate_both", "cloudedge"), "Lite0 edge encoder (default)"),
+    (("ablate_large_encoder",), "Lite2 edge encoder"),
+    (("ablate_fresh_only",), "L_fresh only"),
+    (("ablate_stale_only",), "L_stale only"),
+    (("cloudedge", "ablate_both"), "L_fresh + L_stale (CloudEdge)"),
 )
 
 
@@ -98,9 +109,8 @@ def _builtin(ckpt_root: str, overrides: dict[str, str], ce_seeds: tuple[int, ...
         MethodSpec("vlash", ck("vlash", "vlash"), "chunk", exec_horizon=1,
                    backbone_proprio="current", label="VLASH-like"),
     ]
-    for name, label in ABLATIONS:
-        if name != "cloudedge":
-            specs.append(MethodSpec(name, ck(name, name), "vision", label=label))
+    for name, label in ABLATION_LABELS.items():  # evaluated at CloudEdge's seeds, as Table 2a compares them
+        specs.append(MethodSpec(name, ck(name, name), "vision", seeds=ce_seeds, label=label))
     return {s.name: s for s in specs}
 
 

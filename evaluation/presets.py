@@ -18,7 +18,7 @@ class SweepPreset:
     suites: tuple[str, ...]  # task suites
     d_max: tuple[int, ...]  # delay windows in steps
     episodes_per_task: int  # episodes per (method, task, d_max, seed)
-    cloudedge_seeds: tuple[int, ...]  # evaluation seeds of CloudEdge (mean ± std across them)
+    cloudedge_seeds: tuple[int, ...]  # evaluation seeds of CloudEdge and the ablations (mean ± std across them)
     description: str  # one line for --help
 
 
@@ -34,9 +34,14 @@ PRESETS: dict[str, SweepPreset] = {
     "gate": SweepPreset(("cloudedge",), ("spatial", "goal"), (0, 10), 5, (0, 1),
                         "CloudEdge only × spatial, goal × d_max {0,10} × 5 episodes per task × eval seeds {0,1} "
                         "(160 episodes: the recipe gate of docs/training.md; compare heads with `eval compare`)"),
+    # Table 2a. The paper runs it on LIBERO-Object; CloudEdge succeeds in 5 % of our object episodes
+    # (it goes for the wrong object: docs/results.md), too few for the rows to differ, so the preset
+    # runs the spatial suite (`--suites object` gives the paper's). `cloudedge` fills both the
+    # default-encoder and the both-losses row (`ablate_both` is its recipe).
     "ablation": SweepPreset(("cloudedge", "ablate_no_vision", "ablate_large_encoder", "ablate_fresh_only",
-                             "ablate_stale_only", "ablate_both"), ("object",), (10,), 5, (0,),
-                            "Table 2a: every ablation config on the object suite at d_max=10, 5 episodes per task"),
+                             "ablate_stale_only"), ("spatial",), (10,), 5, (0, 1, 2),
+                            "Table 2a: every ablation config on the spatial suite at d_max=10, 5 episodes per task "
+                            "× eval seeds {0,1,2} (60 per row)"),
 }
 
 

@@ -16,7 +16,7 @@ from typing import Any
 
 import numpy as np
 
-from evaluation.methods import ABLATIONS
+from evaluation.methods import ABLATION_LABELS, ABLATIONS
 
 logger = logging.getLogger(__name__)
 
@@ -26,7 +26,7 @@ METHOD_ORDER: tuple[str, ...] = ("single_path", "single_path_replan", "vlash", "
 LABELS: dict[str, str] = {"cloudedge": "CloudEdge", "single_path": "Single-path (chunk 8)",
                           "single_path_replan": "Single-path (re-plan)", "vlash": "VLASH-like",
                           "cloudedge_ensemble": "CloudEdge + temporal ensemble",
-                          **{n: lab for n, lab in ABLATIONS if n != "cloudedge"}}
+                          **ABLATION_LABELS}
 
 
 def _order(names: Iterable[str], order: Sequence[str]) -> list[str]:
@@ -268,16 +268,31 @@ def curves_markdown(summary: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
+def ablation_rows(summary: dict[str, Any], d_max: int = 10) -> list[tuple[str, str | None, list[dict[str, Any]]]]:
+    """Table 2a's rows at one d_max: (label, the method that filled the row or None, its cells)."""
+    rows = []
+    for names, label in ABLATIONS:
+        for name in names:
+            cs = [c for c in summary["cells"] if c["method"] == name and c["d_max"] == d_max]
+            if cs:
+                rows.append((label, name, cs))
+                break
+        else:
+            rows.append((label, None, []))
+    return rows
+
+
 def ablation_markdown(summary: dict[str, Any], d_max: int = 10) -> str:
-    """Table 2a: each ablation config at one d_max (mean over the suites it ran on)."""
-    lines = [f"| Variant | Success % (d_max={d_max}) | suites | episodes |", "|---|---|---|---|"]
-    for name, label in ABLATIONS:
-        cs = [c for c in summary["cells"] if c["method"] == name and c["d_max"] == d_max]
-        if not cs:
-            lines.append(f"| {label} | not run | | |")
+    """Table 2a: each ablation config at one d_max (mean over the suites it ran on; ± std across
+    evaluation seeds when it has one suite and several seeds)."""
+    lines = [f"| Variant | Success % (d_max={d_max}) | method | suites | episodes |", "|---|---|---|---|---|"]
+    for label, name, cs in ablation_rows(summary, d_max):
+        if name is None:
+            lines.append(f"| {label} | not run | | | |")
             continue
-        lines.append(f"| {label} | {np.mean([c['success_pct'] for c in cs]):.1f} | "
-                     f"{', '.join(c['suite'] for c in cs)} | {sum(c['episodes'] for c in cs)} |")
+        txt = _fmt(cs[0]) if len(cs) == 1 else f"{np.mean([c['success_pct'] for c in cs]):.1f}"
+        lines.append(f"| {label} | {txt} | `{name}` | {', '.join(c['suite'] for c in cs)} | "
+                     f"{sum(c['episodes'] for c in cs)} |")
     return "\n".join(lines)
 
 
@@ -355,9 +370,8 @@ def plot_all(summary: dict[str, Any], out_dir: Path, ablation_d_max: int = 10) -
         plt.close(fig)
         paths.append(p)
 
-    rows = [(label, [c["success_pct"] for c in summary["cells"] if c["method"] == n and c["d_max"] == ablation_d_max])
-            for n, label in ABLATIONS]
-    rows = [(label, float(np.mean(v))) for label, v in rows if v]
+    rows = [(label, float(np.mean([c["success_pct"] for c in cs])))
+            for label, name, cs in ablation_rows(summary, ablation_d_max) if name is not None]
     if any(n.startswith("ablate_") for n in summary["methods"]) and rows:
         fig, ax = plt.subplots(figsize=(6, 3))
         ax.barh([r[0] for r in rows], [r[1] for r in rows])

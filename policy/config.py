@@ -9,8 +9,9 @@ Presets (`cloudedge train --config NAME`):
   ablate_large_encoder   stage 2 with EfficientNet-Lite2 as the edge encoder
   ablate_fresh_only      stage 2 with L = L_fresh (λ ≡ 0)
   ablate_stale_only      stage 2 with L = L_stale (λ ≡ 1)
-  ablate_both            stage 2 with both paths: `cloudedge` without the weight average, as every
-                         ablate_* preset is (Table 2a compares recipes without it)
+  ablate_both            stage 2 with both paths: the `cloudedge` recipe under the ablation's name; every
+                         ablate_* preset is `cloudedge` with one thing changed, weight average included
+                         (Table 2a's rows differ only in what the row names)
   cloudedge_edge_proprio `cloudedge` plus current proprio fed to the edge head (not in the paper)
   single_path_spatial    `single_path` plus the trainable spatial-keypoint image pathway (policy/spatial.py)
   cloudedge_spatial      `cloudedge` on a `single_path_spatial` backbone
@@ -248,19 +249,21 @@ PRESETS: dict[str, TrainConfig] = {
                              init_from="checkpoints/single_path", steps=2000, ema_decay=SHIPPED_EMA_DECAY),
     "ablate_no_vision": TrainConfig(name="ablate_no_vision", stage="dualpath",
                                     model=dataclasses.replace(_CLOUDEDGE, edge_encoder="none"),
-                                    init_from="checkpoints/single_path", steps=2000),
+                                    init_from="checkpoints/single_path", steps=2000, ema_decay=SHIPPED_EMA_DECAY),
     "ablate_large_encoder": TrainConfig(name="ablate_large_encoder", stage="dualpath",
                                         model=dataclasses.replace(_CLOUDEDGE, edge_encoder="lite2"),
-                                        init_from="checkpoints/single_path", steps=2000),
+                                        init_from="checkpoints/single_path", steps=2000, ema_decay=SHIPPED_EMA_DECAY),
     "ablate_fresh_only": TrainConfig(name="ablate_fresh_only", stage="dualpath", model=_CLOUDEDGE,
-                                     init_from="checkpoints/single_path", steps=2000, loss_paths="fresh"),
+                                     init_from="checkpoints/single_path", steps=2000, loss_paths="fresh",
+                                     ema_decay=SHIPPED_EMA_DECAY),
     "ablate_stale_only": TrainConfig(name="ablate_stale_only", stage="dualpath", model=_CLOUDEDGE,
-                                     init_from="checkpoints/single_path", steps=2000, loss_paths="stale"),
+                                     init_from="checkpoints/single_path", steps=2000, loss_paths="stale",
+                                     ema_decay=SHIPPED_EMA_DECAY),
     "cloudedge_edge_proprio": TrainConfig(name="cloudedge_edge_proprio", stage="dualpath",
                                           model=dataclasses.replace(_CLOUDEDGE, edge_proprio=True),
                                           init_from="checkpoints/single_path", steps=2000),
     "ablate_both": TrainConfig(name="ablate_both", stage="dualpath", model=_CLOUDEDGE,
-                               init_from="checkpoints/single_path", steps=2000),
+                               init_from="checkpoints/single_path", steps=2000, ema_decay=SHIPPED_EMA_DECAY),
     "single_path_spatial": TrainConfig(name="single_path_spatial", stage="single",
                                        model=dataclasses.replace(_SINGLE, spatial_keypoints=_SPATIAL),
                                        steps=3000),

@@ -156,3 +156,22 @@ def test_grasp_breakdown_counts_pick_episodes_by_category() -> None:
     assert "| 5.0 cm (misses: target − hand x -3.0, y +2.0) |" in grasp_markdown(summarise(biased))
     assert summarise(recs)["grasp"][0]["missed_offset_median_cm"] is None  # records made before it
     assert grasp_markdown(summarise(_recs("cloudedge", "spatial", 0, 0, [True]))) == ""
+
+
+def test_table2a_fills_both_default_rows_from_cloudedge_and_prefers_ablate_both_where_it_ran() -> None:
+    """`ablate_both` is the `cloudedge` recipe: a sweep that ran only `cloudedge` fills the
+    default-encoder row and the both-losses row with it; an older store that ran `ablate_both`
+    keeps it in the default-encoder row. Rows that did not run say so."""
+    from evaluation.report import ablation_markdown
+
+    recs = (_recs("cloudedge", "spatial", 10, 0, [True, False]) + _recs("cloudedge", "spatial", 10, 1, [True, True])
+            + _recs("ablate_stale_only", "spatial", 10, 0, [False, False]))
+    rows = {line.split(" | ")[0].lstrip("| "): line for line in ablation_markdown(summarise(recs)).splitlines()[2:]}
+    assert "75.0 ± 25.0 | `cloudedge` | spatial | 4" in rows["Lite0 edge encoder (default)"]
+    assert "75.0 ± 25.0 | `cloudedge` | spatial | 4" in rows["L_fresh + L_stale (CloudEdge)"]
+    assert "0.0 | `ablate_stale_only` | spatial | 2" in rows["L_stale only"]
+    assert "not run" in rows["No vision encoder"] and "not run" in rows["Lite2 edge encoder"]
+    recs += _recs("ablate_both", "spatial", 10, 0, [False, False, False, True])
+    rows = {line.split(" | ")[0].lstrip("| "): line for line in ablation_markdown(summarise(recs)).splitlines()[2:]}
+    assert "25.0 | `ablate_both` | spatial | 4" in rows["Lite0 edge encoder (default)"]
+    assert "`cloudedge`" in rows["L_fresh + L_stale (CloudEdge)"]

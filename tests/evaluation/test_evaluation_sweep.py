@@ -211,3 +211,24 @@ def test_gate_preset_is_the_documented_recipe_gate() -> None:
     keys = [record_key({"method": m.name, **j.to_dict()}) for m, j in plan(cfg)]
     assert len(keys) == len(set(keys)) == 160
     assert keys == [record_key({"method": m.name, **j.to_dict()}) for m, j in plan(flags)]
+
+
+def test_ablation_preset_runs_every_row_at_the_same_seeds_and_episodes() -> None:
+    """`--preset ablation` plans Table 2a: CloudEdge and the four ablations, 60 episodes each, on
+    the same (task, episode, seed) triples, so the rows differ only in the weights."""
+    from collections import Counter
+
+    from evaluation.methods import resolve_methods
+    from evaluation.presets import get_preset
+    from evaluation.sweep import plan
+
+    pre = get_preset("ablation")
+    methods = resolve_methods(list(pre.methods), cloudedge_seeds=pre.cloudedge_seeds)
+    jobs = plan(SweepConfig(methods=tuple(methods), suites=pre.suites, d_max=pre.d_max,
+                            episodes_per_task=pre.episodes_per_task))
+    per_method = Counter(m.name for m, _ in jobs)
+    assert set(per_method) == {"cloudedge", "ablate_no_vision", "ablate_large_encoder", "ablate_fresh_only",
+                               "ablate_stale_only"}
+    assert set(per_method.values()) == {60}
+    triples = {m.name: sorted((j.task, j.episode, j.seed) for mm, j in jobs if mm.name == m.name) for m in methods}
+    assert all(t == triples["cloudedge"] for t in triples.values())
