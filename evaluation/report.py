@@ -370,11 +370,12 @@ def plot_all(summary: dict[str, Any], out_dir: Path, ablation_d_max: int = 10) -
         plt.close(fig)
         paths.append(p)
 
-    rows = [(label, float(np.mean([c["success_pct"] for c in cs])))
+    rows = [(label, float(np.mean([c["success_pct"] for c in cs])),
+             (cs[0]["success_std_pct"] or 0.0) if len(cs) == 1 else 0.0)  # ± std across seeds, one suite
             for label, name, cs in ablation_rows(summary, ablation_d_max) if name is not None]
     if any(n.startswith("ablate_") for n in summary["methods"]) and rows:
         fig, ax = plt.subplots(figsize=(6, 3))
-        ax.barh([r[0] for r in rows], [r[1] for r in rows])
+        ax.barh([r[0] for r in rows], [r[1] for r in rows], xerr=[r[2] for r in rows], capsize=3)
         ax.set_xlabel(f"success % at d_max={ablation_d_max}")
         ax.set_xlim(0, 100)
         ax.invert_yaxis()

@@ -158,7 +158,7 @@ def test_grasp_breakdown_counts_pick_episodes_by_category() -> None:
     assert grasp_markdown(summarise(_recs("cloudedge", "spatial", 0, 0, [True]))) == ""
 
 
-def test_table2a_fills_both_default_rows_from_cloudedge_and_prefers_ablate_both_where_it_ran() -> None:
+def test_table2a_fills_both_default_rows_from_cloudedge_and_prefers_ablate_both_where_it_ran(tmp_path) -> None:
     """`ablate_both` is the `cloudedge` recipe: a sweep that ran only `cloudedge` fills the
     default-encoder row and the both-losses row with it; an older store that ran `ablate_both`
     keeps it in the default-encoder row. Rows that did not run say so."""
@@ -175,3 +175,8 @@ def test_table2a_fills_both_default_rows_from_cloudedge_and_prefers_ablate_both_
     rows = {line.split(" | ")[0].lstrip("| "): line for line in ablation_markdown(summarise(recs)).splitlines()[2:]}
     assert "25.0 | `ablate_both` | spatial | 4" in rows["Lite0 edge encoder (default)"]
     assert "`cloudedge`" in rows["L_fresh + L_stale (CloudEdge)"]
+    from evaluation.report import write_report
+
+    files = write_report(recs, tmp_path)["files"]
+    assert "ablation.md" in files and "table2a_ablation.png" in files
+    assert (tmp_path / "table2a_ablation.png").stat().st_size > 0
