@@ -80,7 +80,9 @@ def _register_report(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--methods", default=None,
                    help="comma-separated methods to report (default: every method in the results), e.g. to "
                         "leave out one whose episodes are still running")
-    p.add_argument("--update-doc", default=None, help="markdown file whose <!-- BEGIN/END PREFIX-* --> blocks to rewrite")
+    p.add_argument("--update-doc", default=None,
+                   help="markdown file whose <!-- BEGIN/END PREFIX-* --> blocks to rewrite: PREFIX-table1, "
+                        "PREFIX-curves, PREFIX-grasp (records that keep grasps), PREFIX-ablation (ablate_* ran)")
     p.add_argument("--doc-prefix", default="sweep", help="block name prefix in --update-doc (default sweep)")
     p.add_argument("--no-doc-figures", action="store_true",
                    help="with --update-doc: rewrite the tables only, do not copy the PNGs beside the doc")
@@ -218,8 +220,10 @@ def _report(args: argparse.Namespace) -> int:
         if args.update_doc:
             s = rep["summary"]
             pre = args.doc_prefix
+            ablations = any(m.startswith("ablate_") for m in s["methods"])  # Table 2a only where it ran
             publish(Path(args.update_doc), {f"{pre}-table1": table1_markdown(s), f"{pre}-curves": curves_markdown(s),
-                                            f"{pre}-ablation": ablation_markdown(s, args.ablation_d_max),
+                                            **({f"{pre}-ablation": ablation_markdown(s, args.ablation_d_max)}
+                                               if ablations else {}),
                                             **({f"{pre}-grasp": grasp_markdown(s)} if s["grasp"] else {})},
                     [] if args.no_doc_figures else [out / f for f in rep["files"] if f.endswith(".png")], pre)
     except (EvaluationError, _CliError, OSError) as exc:

@@ -75,11 +75,18 @@ def test_report_cli_methods_filter(tmp_path) -> None:
     bad = subprocess.run(base + ["--methods", "cloudedge,nope"], capture_output=True, text=True, timeout=60)
     assert bad.returncode == 2 and "nope" in bad.stderr and "valid: ['cloudedge', 'vlash']" in bad.stderr
     doc = tmp_path / "doc.md"
-    doc.write_text("<!-- BEGIN x-curves -->\n<!-- END x-curves -->\n")
+    doc.write_text("<!-- BEGIN x-curves -->\n<!-- END x-curves -->\n<!-- BEGIN x-ablation -->\n<!-- END x-ablation -->\n")
     res = subprocess.run(base + ["--update-doc", str(doc), "--doc-prefix", "x", "--no-doc-figures",
                                  "--out", str(tmp_path / "rep")], capture_output=True, text=True, timeout=60)
     assert res.returncode == 0, res.stderr[-2000:]
     assert "| CloudEdge |" in doc.read_text() and not (tmp_path / "results").exists()  # tables, no PNG copies
+    assert "Variant" not in doc.read_text()  # no ablate_* method ran: Table 2a's block is left alone
+    recs += _recs("ablate_stale_only", "spatial", 10, 0, [True])
+    (tmp_path / RESULTS_FILE).write_text("".join(json.dumps(r) + "\n" for r in recs))
+    res = subprocess.run(base + ["--update-doc", str(doc), "--doc-prefix", "x", "--no-doc-figures",
+                                 "--out", str(tmp_path / "rep")], capture_output=True, text=True, timeout=60)
+    assert res.returncode == 0, res.stderr[-2000:]
+    assert "| L_stale only | 100.0 | `ablate_stale_only` | spatial | 1 |" in doc.read_text()
 
 
 def test_bar_top_leaves_room_above_values_over_100() -> None:
