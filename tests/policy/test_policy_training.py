@@ -517,11 +517,14 @@ def test_ema_checkpoint_holds_the_average_raw_the_last_step_and_resume_keeps_bot
 def test_ema_decay_is_validated(tmp_path, capsys) -> None:
     from policy.config import SHIPPED_EMA_DECAY
 
-    # the shipped head's recipe keeps the weight average; Table 2a's recipes do not
+    # the shipped head's recipe keeps the weight average, and so does each of Table 2a's recipes
+    # (the shipped recipe with one change); the experiments outside Table 2a do not
     assert preset("cloudedge").ema_decay == SHIPPED_EMA_DECAY == 0.995
-    assert all(preset(n).ema_decay == 0.0 for n in ("ablate_both", "ablate_fresh_only", "ablate_stale_only",
-                                                     "ablate_no_vision", "ablate_large_encoder"))
-    assert dataclasses.replace(preset("ablate_both"), name="cloudedge", ema_decay=SHIPPED_EMA_DECAY) == preset("cloudedge")
+    assert all(preset(n).ema_decay == SHIPPED_EMA_DECAY for n in ("ablate_both", "ablate_fresh_only",
+                                                                  "ablate_stale_only", "ablate_no_vision",
+                                                                  "ablate_large_encoder"))
+    assert preset("cloudedge_edge_proprio").ema_decay == 0.0
+    assert dataclasses.replace(preset("ablate_both"), name="cloudedge") == preset("cloudedge")
     with pytest.raises(ConfigError, match=r"ema_decay=1.0 must lie in \[0, 1\)"):
         dataclasses.replace(preset("cloudedge"), ema_decay=1.0)
     assert "ema_decay=-0.5 must lie in [0, 1)" in _train_cli_error(tmp_path, capsys, "--config", "cloudedge",
@@ -560,7 +563,7 @@ def test_extra_averages_are_written_beside_the_checkpoint_and_resume(data, stage
 
 
 def test_extra_averages_are_validated(tmp_path, capsys) -> None:
-    base = preset("ablate_both")  # no weight average of its own
+    base = preset("single_path")  # no weight average of its own
     assert base.ema_decay == 0.0
     with pytest.raises(ConfigError, match="needs ema_decay > 0"):
         dataclasses.replace(base, ema_extra_decays=(0.9,))
