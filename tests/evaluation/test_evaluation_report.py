@@ -75,7 +75,7 @@ def test_report_cli_methods_filter(tmp_path) -> None:
     bad = subprocess.run(base + ["--methods", "cloudedge,nope"], capture_output=True, text=True, timeout=60)
     assert bad.returncode == 2 and "nope" in bad.stderr and "valid: ['cloudedge', 'vlash']" in bad.stderr
     doc = tmp_path / "doc.md"
-    doc.write_text("<!-- BEGIN x-curves -->\n<!-- END x-curves -->\n<!-- BEGIN x-ablation -->\n<!-- END x-ablation -->\n")
+    doc.write_text("".join(f"<!-- BEGIN x-{b} -->\n<!-- END x-{b} -->\n" for b in ("curves", "ablation")))
     res = subprocess.run(base + ["--update-doc", str(doc), "--doc-prefix", "x", "--no-doc-figures",
                                  "--out", str(tmp_path / "rep")], capture_output=True, text=True, timeout=60)
     assert res.returncode == 0, res.stderr[-2000:]
@@ -169,7 +169,7 @@ def test_table2a_fills_both_default_rows_from_cloudedge_and_prefers_ablate_both_
     """`ablate_both` is the `cloudedge` recipe: a sweep that ran only `cloudedge` fills the
     default-encoder row and the both-losses row with it; an older store that ran `ablate_both`
     keeps it in the default-encoder row. Rows that did not run say so."""
-    from evaluation.report import ablation_markdown
+    from evaluation.report import ablation_markdown, write_report
 
     recs = (_recs("cloudedge", "spatial", 10, 0, [True, False]) + _recs("cloudedge", "spatial", 10, 1, [True, True])
             + _recs("ablate_stale_only", "spatial", 10, 0, [False, False]))
@@ -182,8 +182,6 @@ def test_table2a_fills_both_default_rows_from_cloudedge_and_prefers_ablate_both_
     rows = {line.split(" | ")[0].lstrip("| "): line for line in ablation_markdown(summarise(recs)).splitlines()[2:]}
     assert "25.0 | `ablate_both` | spatial | 4" in rows["Lite0 edge encoder (default)"]
     assert "`cloudedge`" in rows["L_fresh + L_stale (CloudEdge)"]
-    from evaluation.report import write_report
-
     files = write_report(recs, tmp_path)["files"]
     assert "ablation.md" in files and "table2a_ablation.png" in files
     assert (tmp_path / "table2a_ablation.png").stat().st_size > 0
