@@ -196,8 +196,8 @@ def _sweep(args: argparse.Namespace) -> int:
 
 def _report(args: argparse.Namespace) -> int:
     from evaluation.errors import EvaluationError
-    from evaluation.report import (ablation_markdown, curves_markdown, grasp_markdown, publish, table1_markdown,
-                                   write_report)
+    from evaluation.report import (ablation_markdown, curves_markdown, grasp_markdown, has_ablations, publish,
+                                   table1_markdown, write_report)
     from evaluation.store import RESULTS_FILE, read_records
 
     try:
@@ -220,10 +220,9 @@ def _report(args: argparse.Namespace) -> int:
         if args.update_doc:
             s = rep["summary"]
             pre = args.doc_prefix
-            ablations = any(m.startswith("ablate_") for m in s["methods"])  # Table 2a only where it ran
             publish(Path(args.update_doc), {f"{pre}-table1": table1_markdown(s), f"{pre}-curves": curves_markdown(s),
                                             **({f"{pre}-ablation": ablation_markdown(s, args.ablation_d_max)}
-                                               if ablations else {}),
+                                               if has_ablations(s) else {}),
                                             **({f"{pre}-grasp": grasp_markdown(s)} if s["grasp"] else {})},
                     [] if args.no_doc_figures else [out / f for f in rep["files"] if f.endswith(".png")], pre)
     except (EvaluationError, _CliError, OSError) as exc:

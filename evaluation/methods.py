@@ -84,11 +84,9 @@ ABLATION_LABELS: dict[str, str] = {  # the ablation methods' display names
 # row and the both-losses row are one model, as in the paper: `ablate_both` is the `cloudedge` recipe,
 # so a sweep runs `cloudedge` once for both (older stores ran `ablate_both` as well).
 ABLATIONS: tuple[tuple[tuple[str, ...], str], ...] = (
-    (("ablate_no_vision",), "No vision encoder"),
-    (("ablate_both", "cloudedge"), "Lite0 edge encoder (default)"),
-    (("ablate_large_encoder",), "Lite2 edge encoder"),
-    (("ablate_fresh_only",), "L_fresh only"),
-    (("ablate_stale_only",), "L_stale only"),
+    *((names, ABLATION_LABELS[names[0]]) for names in (("ablate_no_vision",), ("ablate_both", "cloudedge"),
+                                                        ("ablate_large_encoder",), ("ablate_fresh_only",),
+                                                        ("ablate_stale_only",))),
     (("cloudedge", "ablate_both"), "L_fresh + L_stale (CloudEdge)"),
 )
 

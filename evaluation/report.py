@@ -268,6 +268,11 @@ def curves_markdown(summary: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
+def has_ablations(summary: dict[str, Any]) -> bool:
+    """Whether any ablate_* method ran (Table 2a's block, file and figure are written only then)."""
+    return any(m.startswith("ablate_") for m in summary["methods"])
+
+
 def ablation_rows(summary: dict[str, Any], d_max: int = 10) -> list[tuple[str, str | None, list[dict[str, Any]]]]:
     """Table 2a's rows at one d_max: (label, the method that filled the row or None, its cells)."""
     rows = []
@@ -373,7 +378,7 @@ def plot_all(summary: dict[str, Any], out_dir: Path, ablation_d_max: int = 10) -
     rows = [(label, float(np.mean([c["success_pct"] for c in cs])),
              (cs[0]["success_std_pct"] or 0.0) if len(cs) == 1 else 0.0)  # ± std across seeds, one suite
             for label, name, cs in ablation_rows(summary, ablation_d_max) if name is not None]
-    if any(n.startswith("ablate_") for n in summary["methods"]) and rows:
+    if has_ablations(summary) and rows:
         fig, ax = plt.subplots(figsize=(6, 3))
         ax.barh([r[0] for r in rows], [r[1] for r in rows], xerr=[r[2] for r in rows], capsize=3)
         ax.set_xlabel(f"success % at d_max={ablation_d_max}")
@@ -399,7 +404,7 @@ def write_report(records: list[dict[str, Any]], out_dir: Path, ablation_d_max: i
     if summary["grasp"]:
         (out_dir / "grasp.md").write_text(grasp_markdown(summary) + "\n")
         files.append("grasp.md")
-    if any(m.startswith("ablate_") for m in summary["methods"]):
+    if has_ablations(summary):
         (out_dir / "ablation.md").write_text(ablation_markdown(summary, ablation_d_max) + "\n")
         files.append("ablation.md")
     files += [p.name for p in plot_all(summary, out_dir, ablation_d_max)]

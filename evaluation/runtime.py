@@ -73,8 +73,9 @@ def run_cell(policy: str, rtt_ms: int, variant: str, episodes: list[int], cfg: R
     port = free_tcp_port()
     ep = f"tcp/127.0.0.1:{port}"
     client = ["--mode", "client", "--connect", ep]
-    ckpt = dict(cfg.checkpoints).get(policy)
-    ck_args = ["--checkpoint", ckpt] if ckpt else []
+    # the same dir the trial records name (policy_weights), passed explicitly rather than left to
+    # each process's default
+    ck_args = ["--checkpoint", str(policy_checkpoint(policy, cfg))]
     task = f"pilot/bear_in_box_{variant}"
     summary_path = log_dir / "edge.json"
     summary_path.unlink(missing_ok=True)
