@@ -16,7 +16,7 @@ logger = logging.getLogger(__name__)
 
 PRESET_NAMES = ("single_path", "cloudedge", "ablate_no_vision", "ablate_large_encoder",
                 "ablate_fresh_only", "ablate_stale_only", "ablate_both", "cloudedge_edge_proprio",
-                "single_path_spatial", "cloudedge_spatial")
+                "single_path_spatial", "cloudedge_spatial", "cloudedge_tail")
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -58,6 +58,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                    help="stage 2: give the vision head a trainable keypoint pathway (a small conv net with a "
                         "spatial soft-argmax) on the raw current wrist image, K keypoints, trained end to end; "
                         "0 / absent: off (docs/training.md)")
+    p.add_argument("--edge-tail", default=None, choices=("on", "off"),
+                   help="stage 2: 'on' fine-tunes a copy of the edge encoder's stride-32 stages with the head, on "
+                        "the frozen stride-16 maps (needs --edge-feature map16; the cloudedge_tail preset); "
+                        "absent: the config's (docs/training.md)")
+    p.add_argument("--edge-tail-lr-scale", type=float, default=None, metavar="F",
+                   help="learning rate of that tail as a fraction of the head's (default 0.1)")
     p.add_argument("--backbone-cameras", default=None, metavar="CAMS",
                    help="override the cameras the cloud backbone sees, comma-separated from "
                         f"{','.join(CAMERAS)} (stage 2 must match its stage-1 checkpoint)")
@@ -196,6 +202,10 @@ def _train(args: argparse.Namespace) -> int:
         model_overrides["edge_keypoints"] = args.edge_keypoints
     if args.gripper_output is not None:
         model_overrides["gripper_output"] = args.gripper_output
+    if args.edge_tail is not None:
+        model_overrides["edge_tail"] = args.edge_tail == "on"
+    if args.edge_tail_lr_scale is not None:
+        overrides["edge_tail_lr_scale"] = args.edge_tail_lr_scale
     if args.waypoint_weight is not None:
         overrides["waypoint_weight"] = args.waypoint_weight
         model_overrides["waypoint_aux"] = args.waypoint_weight > 0

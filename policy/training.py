@@ -276,6 +276,18 @@ def trainable_parameters(model: PolicyModel, stage: str) -> list[torch.nn.Parame
     return [p for p in model.parameters() if p.requires_grad]
 
 
+def param_groups(model: PolicyModel, params: list[torch.nn.Parameter], cfg: TrainConfig) -> list[dict[str, Any]]:
+    """Optimiser groups over `params`, each with the factor `lr_scale` on the scheduled LR: the
+    trainable edge-encoder tail (model.edge_tail; pretrained weights) at cfg.edge_tail_lr_scale,
+    everything else at 1."""
+    tail = getattr(model.head, "edge_tail", None)
+    tail_ids = {id(p) for p in tail.parameters()} if tail is not None else set()
+    groups = [{"params": [p for p in params if id(p) not in tail_ids], "lr_scale": 1.0}]
+    if tail_ids:
+        groups.append({"params": [p for p in params if id(p) in tail_ids], "lr_scale": cfg.edge_tail_lr_scale})
+    return groups
+
+
 def _column_means(rows: list[tuple[float, float, float]]) -> list[float]:
     """Mean of each column ignoring NaN (L_stale is NaN in single-path runs); NaN if none."""
     arr = np.array(rows, dtype=float).reshape(-1, 3)
@@ -300,7 +312,8 @@ class Trainer:
         self.model = build_model(cfg, data, init_from)
         self.init_from = str(init_from) if init_from is not None else None
         self.params = trainable_parameters(self.model, cfg.stage)
-        self.opt = torch.optim.AdamW(self.params, lr=cfg.lr, weight_decay=cfg.weight_decay)
+        self.opt = torch.optim.AdamW(param_groups(self.model, self.params, cfg), lr=cfg.lr,
+                                     weight_decay=cfg.weight_decay)
         self.ema = WeightAverage(self.params, cfg.ema_decay) if cfg.ema_decay > 0 else None
         self.extra_emas = [WeightAverage(self.params, d) for d in cfg.ema_extra_decays]
         self.step = 0
@@ -382,7 +395,7 @@ class Trainer:
         self.model.train()
         lam = lambda_at(self.step, self.cfg)
         for group in self.opt.param_groups:
-            group["lr"] = lr_at(self.step, self.cfg)
+            group["lr"] = lr_at(self.step, self.cfg) * group["lr_scale"]
         batch = self.sample()
         extras: dict[str, float] = {}
         loss, l_f, l_s = forward_losses(self.model, batch, lam, self.cfg.waypoint_weight, extras)

@@ -37,6 +37,9 @@ def tiny_checkpoints(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path
     s2m = dataclasses.replace(s2, model=dataclasses.replace(s2.model, edge_feature="map16"))
     mdata = prepare_data(demos, [s1.model, s2m.model], 2, cache_root=root / "cache", progress=False)
     Trainer(s2m, mdata, root / "cloudedge_map16", init_from=root / "single_path").run(progress=False)
+    # ... through the head's trainable copy of the encoder's stride-32 stages (model.edge_tail)
+    s2t = dataclasses.replace(s2, model=dataclasses.replace(s2m.model, edge_tail=True))
+    Trainer(s2t, mdata, root / "cloudedge_tail", init_from=root / "single_path").run(progress=False)
     # ... and both maps of each camera (the agentview's from the backbone's own trunk pass)
     s2b = dataclasses.replace(s2, model=dataclasses.replace(s2.model, edge_feature="map16+32"))
     bdata = prepare_data(demos, [s1.model, s2b.model], 2, cache_root=root / "cache", progress=False)
@@ -53,5 +56,6 @@ def tiny_checkpoints(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path
     return {"single_path": root / "single_path", "cloudedge": root / "cloudedge",
             "cloudedge_agentview": root / "cloudedge_agentview", "cloudedge_pooled": root / "cloudedge_pooled",
             "cloudedge_spatial": root / "cloudedge_spatial", "cloudedge_map16": root / "cloudedge_map16",
+            "cloudedge_tail": root / "cloudedge_tail",
             "cloudedge_map16_32": root / "cloudedge_map16_32",
             "cloudedge_edge_keypoints": root / "cloudedge_edge_keypoints", "root": root}

@@ -28,7 +28,8 @@ def _encode(ckpt, frame, proprio) -> np.ndarray:
 
 
 @pytest.mark.parametrize("name", ["cloudedge", "cloudedge_agentview", "cloudedge_pooled", "cloudedge_spatial",
-                                  "cloudedge_edge_keypoints", "cloudedge_map16", "cloudedge_map16_32"])
+                                  "cloudedge_edge_keypoints", "cloudedge_map16", "cloudedge_map16_32",
+                                  "cloudedge_tail"])
 def test_vision_head_uses_h_of_frame_t_minus_k(tiny_checkpoints, name) -> None:
     ckpt = tiny_checkpoints[name]
     recs = _trace(MethodSpec("ce", str(ckpt), "vision"), d_max=6, steps=10)

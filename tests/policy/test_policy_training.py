@@ -625,3 +625,48 @@ def test_gripper_output_cli_sets_it_on_a_trained_checkpoint_and_the_edge_execute
     assert exc.value.code == 2 and "invalid choice: 'soft'" in capsys.readouterr().err
     assert main(["policy", "gripper-output", str(tmp_path / "none")]) == 2
     assert "config.json not found" in capsys.readouterr().err
+
+
+def test_edge_tail_starts_as_the_frozen_encoder_trains_slower_and_serves_the_chunk_it_trained_on(
+        stage1, synthetic_demos, policy_cache_root, tmp_path) -> None:
+    """model.edge_tail: the head's copy of the encoder's stride-32 stages, run on the cached stride-16
+    maps, starts as the frozen encoder (its output is the cached stride-32 map up to the cache's fp16
+    rounding), trains at edge_tail_lr_scale × the LR, and the edge process serves the chunk the
+    trained model gives on the cached z."""
+    from policy.training import forward_losses
+
+    base = preset("cloudedge_tail")
+    model = base.model
+    assert model.edge_feature == "map16" and model.edge_tail
+    d = prepare_data(synthetic_demos, [preset("single_path").model, model, preset("cloudedge").model],
+                     holdout_every=3, cache_root=policy_cache_root, progress=False)
+    cfg = dataclasses.replace(base, steps=3, ema_decay=0.0, edge_tail_lr_scale=0.25, **STEPS)
+    trainer = Trainer(cfg, d, tmp_path / "tail", init_from=stage1)
+    tail = trainer.model.head.edge_tail
+    frames = np.array([3, 9])
+    with torch.inference_mode():
+        z16 = torch.from_numpy(d.cache.edge_features("lite0", model.edge_cameras, frames, "map16"))
+        z32 = torch.from_numpy(d.cache.edge_features("lite0", model.edge_cameras, frames, "map"))
+        assert z16.shape == (2, 2 * 64 * 112) and z32.shape == (2, 2 * 16 * 320)
+        np.testing.assert_allclose(tail(z16).numpy(), z32.numpy(), atol=0.02 * float(z32.abs().max()))
+    assert trainer.model.head.z_proj[1].in_features == 2 * 16 * 320
+    scales = sorted((g["lr_scale"], len(g["params"])) for g in trainer.opt.param_groups)
+    assert scales == [(0.25, len(list(tail.parameters()))), (1.0, len(trainer.params) - len(list(tail.parameters())))]
+    before = [p.detach().clone() for p in tail.parameters()]
+    loss, _, _ = forward_losses(trainer.model, trainer.sample(), 0.5)
+    loss.backward()
+    assert all(p.grad is not None for p in tail.parameters())
+    trainer.opt.zero_grad(set_to_none=True)
+    trainer.run(progress=False)
+    assert trainer.opt.param_groups[[g["lr_scale"] for g in trainer.opt.param_groups].index(0.25)]["lr"] == \
+        pytest.approx(0.25 * trainer.opt.param_groups[[g["lr_scale"] for g in trainer.opt.param_groups].index(1.0)]["lr"])
+    assert any((a - b.detach()).abs().max() > 0 for a, b in zip(before, tail.parameters()))
+    trained = trainer.model.eval()
+    h, got = _served_chunk(tmp_path / "tail", synthetic_demos, 9)
+    with torch.inference_mode():
+        ref = trained.output_actions(trained.act(torch.from_numpy(h), z16[1:], None))[0].numpy()
+    np.testing.assert_allclose(got, ref, atol=1e-5)
+    with pytest.raises(ConfigError, match="edge_tail=True needs .* edge_feature='map16'"):
+        dataclasses.replace(model, edge_feature="map")
+    with pytest.raises(ConfigError, match="edge_tail_lr_scale"):
+        dataclasses.replace(cfg, edge_tail_lr_scale=0.0)

@@ -1,0 +1,65 @@
+"""A trainable tail of the frozen edge encoder (ModelConfig.edge_tail).
+
+The frozen EfficientNet-Lite trunk localises the cube only to ≈ 2.5 cm (docs/training.md), the
+size of the closed-loop misses; a real VLA fine-tunes its vision tower.  Fine-tuning the whole
+trunk on this CPU would mean encoding every training frame at every step.  The stride-32 stages
+are different: they run on the 8 × 8 stride-16 map, which the feature cache already stores
+(`--map16`), so a copy of just those blocks can be trained with the head at little cost, and the
+edge runs the frozen trunk to stride 16 as before, then this tail.
+
+`EdgeTail` holds a copy of the encoder's blocks after its last stride-16 stage, initialised from
+the pretrained weights (BatchNorm folded into the convolutions, as the frozen trunk runs them), and
+maps the z_t columns of edge_feature "map16" (per camera the (h·w, C) tokens of the stride-16 map,
+flattened) to the same layout of the stride-32 map, which is what z_t holds under "map".
+"""
+
+from __future__ import annotations
+
+import copy
+
+import torch
+from torch import nn
+
+from policy.efficientnet_lite import load_efficientnet_lite
+
+MAP16_STRIDE = 16
+MAP32_STRIDE = 32
+
+
+class EdgeTail(nn.Module):
+    """Trainable copy of `variant`'s stride-32 stages: z_t "map16" columns → z_t "map" columns."""
+
+    def __init__(self, variant: str, n_cameras: int, image_size_px: int) -> None:
+        super().__init__()
+        encoder = load_efficientnet_lite(variant)  # frozen, BatchNorm folded
+        start = encoder._stride_ends[MAP16_STRIDE][0]
+        end = encoder._stride_ends[MAP32_STRIDE][0]
+        self.blocks = nn.ModuleList(copy.deepcopy(b) for b in encoder._blocks[start:end])
+        for p in self.blocks.parameters():
+            p.requires_grad_(True)
+        self.n_cameras = n_cameras
+        self.in_channels = encoder.stride_channels(MAP16_STRIDE)
+        self.out_channels = encoder.stride_channels(MAP32_STRIDE)
+        self.in_side = image_size_px // MAP16_STRIDE
+        self.out_side = image_size_px // MAP32_STRIDE
+
+    @property
+    def in_features(self) -> int:
+        """z_t columns it reads: the cameras' flattened stride-16 maps."""
+        return self.n_cameras * self.in_side ** 2 * self.in_channels
+
+    @property
+    def out_features(self) -> int:
+        """z_t columns it gives: the cameras' flattened stride-32 maps."""
+        return self.n_cameras * self.out_side ** 2 * self.out_channels
+
+    def forward(self, z16: torch.Tensor) -> torch.Tensor:
+        """(B, in_features) → (B, out_features); per camera the map's (h·w, C) tokens, row-major."""
+        b = z16.shape[0]
+        if z16.shape[1] != self.in_features:
+            raise ValueError(f"z: expected {self.in_features} stride-16 map columns, got {z16.shape[1]}")
+        s, c = self.in_side, self.in_channels
+        x = z16.reshape(b * self.n_cameras, s, s, c).permute(0, 3, 1, 2).contiguous()
+        for block in self.blocks:
+            x = block(x)
+        return x.flatten(2).transpose(1, 2).reshape(b, -1)
