@@ -183,9 +183,11 @@ class PolicyRunner:
             if eimgs is not None:
                 per_cam.update({c: {st: m[j * n:(j + 1) * n] for st, m in emaps.items()} for j, c in enumerate(own)})
             z = torch.cat([edge_embedding(self.edge, per_cam[c], self.cfg.edge_feature) for c in ecams], dim=1)
+            kimgs = None
             if self.cfg.edge_keypoints:  # + the head's trainable keypoints of the current edge images
                 kcams = self.cfg.edge_keypoint_cameras
-                z = self.model.edge_z(z, torch.from_numpy(np.stack([np.stack([f[c] for c in kcams]) for f in frames])))
+                kimgs = torch.from_numpy(np.stack([np.stack([f[c] for c in kcams]) for f in frames]))
+            z = self.model.edge_z(z, kimgs)  # (and the head's encoder tail, where it has one)
         return [((tokens[i].numpy(), None if kp is None else kp[i].numpy()), None if z is None else z[i].numpy())
                 for i in range(n)]
 

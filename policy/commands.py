@@ -58,10 +58,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                    help="stage 2: give the vision head a trainable keypoint pathway (a small conv net with a "
                         "spatial soft-argmax) on the raw current wrist image, K keypoints, trained end to end; "
                         "0 / absent: off (docs/training.md)")
-    p.add_argument("--edge-tail", default=None, choices=("on", "off"),
-                   help="stage 2: 'on' fine-tunes a copy of the edge encoder's stride-32 stages with the head, on "
-                        "the frozen stride-16 maps (needs --edge-feature map16; the cloudedge_tail preset); "
-                        "absent: the config's (docs/training.md)")
+    p.add_argument("--edge-tail-blocks", type=int, default=None, metavar="N",
+                   help="stage 2: run a copy of the edge encoder's stride-32 stages on the frozen stride-16 maps "
+                        "and fine-tune its last N blocks with the head (needs --edge-feature map16; the "
+                        "cloudedge_tail preset: 1); 0: off (docs/training.md)")
     p.add_argument("--edge-tail-lr-scale", type=float, default=None, metavar="F",
                    help="learning rate of that tail as a fraction of the head's (default 0.1)")
     p.add_argument("--backbone-cameras", default=None, metavar="CAMS",
@@ -202,8 +202,8 @@ def _train(args: argparse.Namespace) -> int:
         model_overrides["edge_keypoints"] = args.edge_keypoints
     if args.gripper_output is not None:
         model_overrides["gripper_output"] = args.gripper_output
-    if args.edge_tail is not None:
-        model_overrides["edge_tail"] = args.edge_tail == "on"
+    if args.edge_tail_blocks is not None:
+        model_overrides["edge_tail_blocks"] = args.edge_tail_blocks
     if args.edge_tail_lr_scale is not None:
         overrides["edge_tail_lr_scale"] = args.edge_tail_lr_scale
     if args.waypoint_weight is not None:

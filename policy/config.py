@@ -13,7 +13,7 @@ Presets (`cloudedge train --config NAME`):
                          ablate_* preset is `cloudedge` with one thing changed, weight average included
                          (Table 2a's rows differ only in what the row names)
   cloudedge_edge_proprio `cloudedge` plus current proprio fed to the edge head (not in the paper)
-  cloudedge_tail         `cloudedge` with the edge encoder's stride-32 stages fine-tuned (not in the paper)
+  cloudedge_tail         `cloudedge` with the edge encoder's last block fine-tuned (not in the paper)
   single_path_spatial    `single_path` plus the trainable spatial-keypoint image pathway (policy/spatial.py)
   cloudedge_spatial      `cloudedge` on a `single_path_spatial` backbone
 """
@@ -106,11 +106,12 @@ class ModelConfig:
     # Inference only (no weights, no effect on training): how the gripper entry of every denormalised
     # chunk is executed (GRIPPER_OUTPUTS; PolicyModel.output_actions, used by the edge and the evaluator)
     gripper_output: str = "continuous"
-    # A trainable tail of the edge encoder (off by default): the head holds a copy of v_ψ's stride-32
-    # stages, initialised from the pretrained weights, and fine-tunes it in stage 2 on the frozen
-    # stride-16 maps (edge_feature "map16": the cache and the edge compute those as before); z_t is
-    # then the tail's 4×4 stride-32 map of each edge camera (policy/edge_tail.py).
-    edge_tail: bool = False
+    # A trainable tail of the edge encoder (off when 0): the head holds a copy of v_ψ's stride-32
+    # stages, initialised from the pretrained weights, run on the frozen stride-16 maps (edge_feature
+    # "map16": the cache and the edge compute those as before), and fine-tunes the last this-many of
+    # its blocks in stage 2; z_t is then the copy's 4×4 stride-32 map of each edge camera
+    # (policy/edge_tail.py).
+    edge_tail_blocks: int = 0
 
     def __post_init__(self) -> None:
         for name in ("chunk_len", "action_dim", "proprio_dim", "image_size_px", "d_model", "n_layers",
@@ -148,8 +149,10 @@ class ModelConfig:
                 _check_choice("edge_keypoint_cameras", cam, self.edge_cameras)
             if not self.edge_keypoint_cameras:
                 raise ConfigError("edge_keypoint_cameras must name at least one edge camera when edge_keypoints > 0")
-        if self.edge_tail and not (self.uses_edge_vision and self.edge_feature == "map16"):
-            raise ConfigError(f"edge_tail=True needs the vision head with edge vision and edge_feature='map16' "
+        if self.edge_tail_blocks < 0:
+            raise ConfigError(f"edge_tail_blocks={self.edge_tail_blocks} must be >= 0 (0 = off)")
+        if self.edge_tail_blocks and not (self.uses_edge_vision and self.edge_feature == "map16"):
+            raise ConfigError(f"edge_tail_blocks > 0 needs the vision head with edge vision and edge_feature='map16' "
                               f"(the tail runs on the frozen stride-16 maps), got head={self.head!r}, "
                               f"edge_encoder={self.edge_encoder!r}, edge_feature={self.edge_feature!r}")
         if self.waypoint_aux and not self.uses_edge_vision:
@@ -202,7 +205,7 @@ class TrainConfig:
     # further averages kept in the same run (to compare decays without retraining), each written as a
     # checkpoint of its own to <out>/ema_<decay>; needs ema_decay > 0
     ema_extra_decays: tuple[float, ...] = ()
-    # learning rate of the trainable edge-encoder tail (model.edge_tail) as a fraction of `lr`: its
+    # learning rate of the trainable edge-encoder tail (model.edge_tail_blocks) as a fraction of `lr`: its
     # weights start pretrained, the head's from scratch
     edge_tail_lr_scale: float = 0.1
 
@@ -277,9 +280,9 @@ PRESETS: dict[str, TrainConfig] = {
                                           init_from="checkpoints/single_path", steps=2000),
     "ablate_both": TrainConfig(name="ablate_both", stage="dualpath", model=_CLOUDEDGE,
                                init_from="checkpoints/single_path", steps=2000, ema_decay=SHIPPED_EMA_DECAY),
-    # not in the paper: the edge encoder's stride-32 stages fine-tuned with the head (model.edge_tail)
+    # not in the paper: the edge encoder's last block fine-tuned with the head (model.edge_tail_blocks)
     "cloudedge_tail": TrainConfig(name="cloudedge_tail", stage="dualpath",
-                                  model=dataclasses.replace(_CLOUDEDGE, edge_feature="map16", edge_tail=True),
+                                  model=dataclasses.replace(_CLOUDEDGE, edge_feature="map16", edge_tail_blocks=1),
                                   init_from="checkpoints/single_path", steps=2000, ema_decay=SHIPPED_EMA_DECAY),
     "single_path_spatial": TrainConfig(name="single_path_spatial", stage="single",
                                        model=dataclasses.replace(_SINGLE, spatial_keypoints=_SPATIAL),

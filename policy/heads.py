@@ -78,11 +78,13 @@ class VisionAugmentedHead(nn.Module):
         self.cfg = cfg
         d = cfg.d_model
         dv = edge_feature_dim(cfg)
-        # model.edge_tail: a trainable copy of the encoder's stride-32 stages turns z_t's stride-16
-        # map columns into stride-32 map columns before the projection
-        self.edge_tail = EdgeTail(cfg.edge_encoder, len(cfg.edge_cameras), cfg.image_size_px) if cfg.edge_tail else None
-        dz = self.edge_tail.out_features if self.edge_tail is not None else dv
-        self.z_proj = nn.Sequential(nn.LayerNorm(dz), nn.Linear(dz, d)) if dv else None
+        # model.edge_tail_blocks: a copy of the encoder's stride-32 stages (the last blocks trainable)
+        # turns z_t's stride-16 map columns into stride-32 map columns (PolicyModel.edge_z applies it)
+        self.edge_tail = (EdgeTail(cfg.edge_encoder, len(cfg.edge_cameras), cfg.image_size_px, cfg.edge_tail_blocks)
+                          if cfg.edge_tail_blocks else None)
+        if self.edge_tail is not None:
+            dv = self.edge_tail.out_features
+        self.z_proj = nn.Sequential(nn.LayerNorm(dv), nn.Linear(dv, d)) if dv else None
         self.proprio_proj = nn.Linear(cfg.proprio_dim, d) if cfg.edge_proprio else None
         self.n_z = dv  # z_t columns from the frozen encoder; the rest (edge_keypoints) are keypoints
         nk = edge_keypoint_dim(cfg)
@@ -106,12 +108,7 @@ class VisionAugmentedHead(nn.Module):
         current EE position, in units of WAYPOINT_SCALE_M, read linearly from the projected z_t."""
         if self.waypoint_proj is None or self.z_proj is None:
             raise ValueError("this head has no waypoint output (model.waypoint_aux=False)")
-        return self.waypoint_proj(self.z_proj(self._encoder_z(z)))
-
-    def _encoder_z(self, z: torch.Tensor) -> torch.Tensor:
-        """z_t's encoder columns, through the trainable tail where the config has one."""
-        z = z[:, :self.n_z]
-        return z if self.edge_tail is None else self.edge_tail(z)
+        return self.waypoint_proj(self.z_proj(z[:, :self.n_z]))
 
     def forward(self, h: torch.Tensor, z: torch.Tensor | None = None,
                 proprio: torch.Tensor | None = None) -> torch.Tensor:
@@ -121,7 +118,7 @@ class VisionAugmentedHead(nn.Module):
         if self.z_proj is not None:
             if z is None:
                 raise ValueError("z (edge vision features) is required by this head")
-            parts.append(self.z_proj(self._encoder_z(z))[:, None].expand(b, t, -1))
+            parts.append(self.z_proj(z[:, :self.n_z])[:, None].expand(b, t, -1))
             if self.keypoint_proj is not None:
                 if z.shape[1] != self.n_z + self.keypoint_proj.in_features:
                     raise ValueError(f"z: expected {self.n_z} encoder + {self.keypoint_proj.in_features} keypoint "

@@ -179,9 +179,11 @@ class EdgePolicy:
             maps = self.encoder.trunk_maps(x, edge_trunk_strides(self.cfg.edge_feature))
             # one row per camera → the cameras' z concatenated, as in the cache
             z = edge_embedding(self.encoder, maps, self.cfg.edge_feature).reshape(1, -1)
+            kp_images = None
             if self.cfg.edge_keypoints:
-                kp_images = np.stack([images[c] for c in self.cfg.edge_keypoint_cameras])
-                z = self.model.edge_z(z, torch.from_numpy(np.ascontiguousarray(kp_images))[None])
+                kp_images = torch.from_numpy(np.ascontiguousarray(
+                    np.stack([images[c] for c in self.cfg.edge_keypoint_cameras])))[None]
+            z = self.model.edge_z(z, kp_images)  # + the head's encoder tail and keypoints, where it has them
         p = None
         if self.cfg.edge_proprio:
             p = self.model.normalize_proprio(torch.from_numpy(np.asarray(proprio, np.float32))[None])

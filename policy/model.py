@@ -105,9 +105,16 @@ class PolicyModel(nn.Module):
         return self.backbone.keypoints(images_uint8)
 
     def edge_z(self, z: torch.Tensor | None, images_uint8: torch.Tensor | None) -> torch.Tensor | None:
-        """z_t as the head takes it: the frozen encoder's columns, plus (cfg.edge_keypoints) the
-        head's trainable keypoints of cfg.edge_keypoint_cameras' current (B, n_cam, H, W, 3) uint8 images."""
-        if not self.cfg.edge_keypoints or z is None:
+        """z_t as the head takes it, from the frozen encoder's columns: (cfg.edge_tail_blocks) through
+        the head's copy of the encoder's stride-32 stages, plus (cfg.edge_keypoints) the head's
+        trainable keypoints of cfg.edge_keypoint_cameras' current (B, n_cam, H, W, 3) uint8 images.
+        Every caller computes it once per z_t (the fresh and the stale path share it)."""
+        if z is None:
+            return z
+        tail = getattr(self.head, "edge_tail", None)
+        if tail is not None:
+            z = tail(z)
+        if not self.cfg.edge_keypoints:
             return z
         if images_uint8 is None:
             raise ConfigError("images: this head's keypoint pathway needs the edge cameras' raw current images")

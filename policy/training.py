@@ -203,12 +203,14 @@ def make_batch(data: TrainData, cfg: ModelConfig, frames: np.ndarray, stale_fram
         edge_images=raw(frames, bool(cfg.edge_keypoints), cfg.edge_keypoint_cameras, "edge_keypoints"))
 
 
-def waypoint_loss(model: PolicyModel, batch: Batch) -> torch.Tensor:
+def waypoint_loss(model: PolicyModel, batch: Batch, z: torch.Tensor | None = None) -> torch.Tensor:
     """L1 of the vision head's auxiliary waypoint output against the batch's offsets, both in units
-    of WAYPOINT_SCALE_M."""
+    of WAYPOINT_SCALE_M; `z`: the batch's `model.edge_z` where the caller has it already."""
     if batch.waypoint_m is None or batch.z is None:
         raise ConfigError("waypoint_loss: the batch carries no waypoint offsets (model.waypoint_aux=False)")
-    return l1(model.head.waypoint(batch.z), batch.waypoint_m / WAYPOINT_SCALE_M)
+    if z is None:
+        z = model.edge_z(batch.z, batch.edge_images)
+    return l1(model.head.waypoint(z), batch.waypoint_m / WAYPOINT_SCALE_M)
 
 
 def forward_losses(model: PolicyModel, batch: Batch, lam: float, waypoint_weight: float = 0.0,
@@ -234,7 +236,7 @@ def forward_losses(model: PolicyModel, batch: Batch, lam: float, waypoint_weight
     pred_stale = model.act(h_stale, z, p_now)  # the same current z_t (and proprio) for both paths
     loss, l_f, l_s = dual_path_loss(pred_fresh, pred_stale, target, lam)
     if waypoint_weight > 0:
-        l_w = waypoint_loss(model, batch)
+        l_w = waypoint_loss(model, batch, z)
         loss = loss + waypoint_weight * l_w
         if extras is not None:
             extras["l_waypoint"] = float(l_w.detach())

@@ -16,6 +16,7 @@ from policy.checkpoint import load_checkpoint
 from policy.config import ModelConfig, preset
 from policy.errors import CheckpointMismatchError, ConfigError, DemoDataError
 from policy.inference import CloudBackbone, load_cloud_backbone, load_edge_policy
+from policy.model import PolicyModel
 from policy.training import Trainer, make_batch, prepare_data
 
 STEPS = dict(log_every=1, ckpt_every=1000, lr_warmup_steps=1, lambda_warmup_steps=2, holdout_every=3,
@@ -627,46 +628,53 @@ def test_gripper_output_cli_sets_it_on_a_trained_checkpoint_and_the_edge_execute
     assert "config.json not found" in capsys.readouterr().err
 
 
-def test_edge_tail_starts_as_the_frozen_encoder_trains_slower_and_serves_the_chunk_it_trained_on(
+def test_edge_tail_starts_as_the_frozen_encoder_trains_its_last_blocks_slower_and_serves_the_same_chunk(
         stage1, synthetic_demos, policy_cache_root, tmp_path) -> None:
-    """model.edge_tail: the head's copy of the encoder's stride-32 stages, run on the cached stride-16
-    maps, starts as the frozen encoder (its output is the cached stride-32 map up to the cache's fp16
-    rounding), trains at edge_tail_lr_scale × the LR, and the edge process serves the chunk the
-    trained model gives on the cached z."""
+    """model.edge_tail_blocks: the head's copy of the encoder's stride-32 stages, run on the cached
+    stride-16 maps, starts as the frozen encoder (its output is the cached stride-32 map up to the
+    cache's fp16 rounding); only its last blocks train, at edge_tail_lr_scale × the LR; the edge
+    process serves the chunk the trained model gives on the cached z."""
     from policy.training import forward_losses
 
     base = preset("cloudedge_tail")
-    model = base.model
-    assert model.edge_feature == "map16" and model.edge_tail
+    model = dataclasses.replace(base.model, edge_tail_blocks=2)
+    assert base.model.edge_feature == "map16" and base.model.edge_tail_blocks == 1
     d = prepare_data(synthetic_demos, [preset("single_path").model, model, preset("cloudedge").model],
                      holdout_every=3, cache_root=policy_cache_root, progress=False)
-    cfg = dataclasses.replace(base, steps=3, ema_decay=0.0, edge_tail_lr_scale=0.25, **STEPS)
+    cfg = dataclasses.replace(base, model=model, steps=3, ema_decay=0.0, edge_tail_lr_scale=0.25, **STEPS)
     trainer = Trainer(cfg, d, tmp_path / "tail", init_from=stage1)
     tail = trainer.model.head.edge_tail
+    assert len(tail.blocks) == 5 and tail.n_frozen == 3
     frames = np.array([3, 9])
     with torch.inference_mode():
         z16 = torch.from_numpy(d.cache.edge_features("lite0", model.edge_cameras, frames, "map16"))
         z32 = torch.from_numpy(d.cache.edge_features("lite0", model.edge_cameras, frames, "map"))
         assert z16.shape == (2, 2 * 64 * 112) and z32.shape == (2, 2 * 16 * 320)
-        np.testing.assert_allclose(tail(z16).numpy(), z32.numpy(), atol=0.02 * float(z32.abs().max()))
+        np.testing.assert_allclose(trainer.model.edge_z(z16, None).numpy(), z32.numpy(),
+                                   atol=0.02 * float(z32.abs().max()))
     assert trainer.model.head.z_proj[1].in_features == 2 * 16 * 320
-    scales = sorted((g["lr_scale"], len(g["params"])) for g in trainer.opt.param_groups)
-    assert scales == [(0.25, len(list(tail.parameters()))), (1.0, len(trainer.params) - len(list(tail.parameters())))]
+    trained_ids = {id(p) for b in tail.blocks[3:] for p in b.parameters()}
+    assert {id(p) for p in tail.parameters() if p.requires_grad} == trained_ids
+    groups = {g["lr_scale"]: {id(p) for p in g["params"]} for g in trainer.opt.param_groups}
+    assert groups[0.25] == trained_ids and not groups[1.0] & {id(p) for p in tail.parameters()}
     before = [p.detach().clone() for p in tail.parameters()]
     loss, _, _ = forward_losses(trainer.model, trainer.sample(), 0.5)
     loss.backward()
-    assert all(p.grad is not None for p in tail.parameters())
+    assert all((p.grad is not None) == (id(p) in trained_ids) for p in tail.parameters())
     trainer.opt.zero_grad(set_to_none=True)
     trainer.run(progress=False)
-    assert trainer.opt.param_groups[[g["lr_scale"] for g in trainer.opt.param_groups].index(0.25)]["lr"] == \
-        pytest.approx(0.25 * trainer.opt.param_groups[[g["lr_scale"] for g in trainer.opt.param_groups].index(1.0)]["lr"])
-    assert any((a - b.detach()).abs().max() > 0 for a, b in zip(before, tail.parameters()))
+    lrs = {g["lr_scale"]: g["lr"] for g in trainer.opt.param_groups}
+    assert lrs[0.25] == pytest.approx(0.25 * lrs[1.0])
+    moved = [bool((a - b.detach()).abs().max() > 0) for a, b in zip(before, tail.parameters())]
+    assert moved == [id(p) in trained_ids for p in tail.parameters()]  # the frozen blocks stay pretrained
     trained = trainer.model.eval()
     h, got = _served_chunk(tmp_path / "tail", synthetic_demos, 9)
     with torch.inference_mode():
-        ref = trained.output_actions(trained.act(torch.from_numpy(h), z16[1:], None))[0].numpy()
+        ref = trained.output_actions(trained.act(torch.from_numpy(h), trained.edge_z(z16[1:], None), None))[0].numpy()
     np.testing.assert_allclose(got, ref, atol=1e-5)
-    with pytest.raises(ConfigError, match="edge_tail=True needs .* edge_feature='map16'"):
+    with pytest.raises(ConfigError, match="edge_tail_blocks > 0 needs .* edge_feature='map16'"):
         dataclasses.replace(model, edge_feature="map")
+    with pytest.raises(ConfigError, match="edge_tail_blocks=6: EfficientNet-lite0 has 5 blocks"):
+        PolicyModel(dataclasses.replace(model, edge_tail_blocks=6))
     with pytest.raises(ConfigError, match="edge_tail_lr_scale"):
         dataclasses.replace(cfg, edge_tail_lr_scale=0.0)
