@@ -86,7 +86,7 @@ class VisionAugmentedHead(nn.Module):
             dv = self.edge_tail.out_features
         self.z_proj = nn.Sequential(nn.LayerNorm(dv), nn.Linear(dv, d)) if dv else None
         self.proprio_proj = nn.Linear(cfg.proprio_dim, d) if cfg.edge_proprio else None
-        self.n_z = dv  # z_t columns from the frozen encoder; the rest (edge_keypoints) are keypoints
+        self.n_z = dv  # z_t columns from the encoder (through its tail, if any); the rest (edge_keypoints) are keypoints
         nk = edge_keypoint_dim(cfg)
         self.keypoint_net = (SpatialKeypointNet(dataclasses.replace(cfg, spatial_keypoints=cfg.edge_keypoints))
                              if nk else None)
