@@ -11,9 +11,10 @@ to stride 16 as before, then this copy.
 the pretrained weights (BatchNorm folded into the convolutions, as the frozen trunk runs them), and
 maps the z_t columns of edge_feature "map16" (per camera the (h·w, C) tokens of the stride-16 map,
 flattened) to the same layout of the stride-32 map, which is what z_t holds under "map".  Only its
-last `trainable_blocks` blocks train: a block's backward costs about five times its forward on this
-CPU (the depthwise convolutions' weight gradients), 1.9 s per step for all five of Lite0's at batch
-64 × 2 cameras against 0.3 s for the last alone, with the frozen four's forward (one torch thread).
+last `trainable_blocks` blocks train: a block's backward costs several times its forward on this
+CPU (the depthwise convolutions' weight gradients), 1.2 s per step for all five of Lite0's at batch
+64 × 2 cameras against 0.36 s for the last alone, with the frozen four's forward (one torch thread;
+bench/bench_edge_tail.py).
 """
 
 from __future__ import annotations
