@@ -74,7 +74,16 @@ def _register_report(sub: argparse._SubParsersAction) -> None:
                        description="Regenerate summary.csv/json, table1.md, curves.md, ablation.md and the PNG "
                                    "figures from one or more results dirs; optionally rewrite the marked blocks of "
                                    "a markdown doc (docs/results.md) and copy the PNGs beside it.")
-    p.add_argument("--results", nargs="+", required=True, help="results dir(s) holding results.jsonl")
+    p.add_argument("--results", nargs="+", required=True,
+                   help="results dir(s) holding results.jsonl; an episode two of them hold is counted once, and "
+                        "must have the same weights and outcome in both")
+    p.add_argument("--from", dest="take", action="append", default=[], metavar="METHOD=DIR",
+                   help="read METHOD's records from DIR only (DIR is read even if not among --results), e.g. "
+                        "the baselines of one sweep with CloudEdge re-swept in another; needed where two dirs "
+                        "ran a method with different weights (repeatable)")
+    p.add_argument("--suites", default=None,
+                   help="comma-separated suites to report (default: every suite in the results), e.g. Table 2a's "
+                        "one suite out of a four-suite sweep")
     p.add_argument("--out", default=None, help="output dir (default: the first results dir)")
     p.add_argument("--ablation-d-max", type=int, default=10, help="d_max of Table 2a (default 10)")
     p.add_argument("--methods", default=None,
@@ -198,15 +207,19 @@ def _report(args: argparse.Namespace) -> int:
     from evaluation.errors import EvaluationError
     from evaluation.report import (ablation_markdown, curves_markdown, grasp_markdown, has_ablations, publish,
                                    table1_markdown, write_report)
-    from evaluation.store import RESULTS_FILE, read_records
+    from evaluation.report_inputs import gather_records, parse_take
+    from sim.tasks import SUITES
 
     try:
-        records = []
-        for r in args.results:
-            path = Path(r) / RESULTS_FILE
-            if not path.is_file():
-                raise _cli_error(f"--results {r}: no {RESULTS_FILE} there (run `cloudedge eval sweep` first)")
-            records += list(read_records(path))
+        suites = _csv(args.suites)
+        if suites is not None:
+            unknown = [s for s in suites if s not in SUITES]
+            if unknown or not suites:
+                raise _cli_error(f"--suites {args.suites!r}: {unknown or 'none given'} unknown; valid: {list(SUITES)}")
+        records = gather_records([Path(r) for r in args.results], parse_take(args.take), suites)
+        if not records:
+            raise _cli_error(f"no records to report (--results {' '.join(args.results)}"
+                             f"{f' --suites {args.suites}' if suites is not None else ''})")
         if args.methods is not None:
             present = sorted({r["method"] for r in records})
             wanted = _csv(args.methods) or []
