@@ -24,8 +24,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     register_train_vlash(sub)
     from evaluation.diagnose_commands import register_diagnose
     register_diagnose(sub)
-    from evaluation.runtime_commands import register_runtime
+    from evaluation.runtime_commands import register_runtime, register_runtime_report
     register_runtime(sub)
+    register_runtime_report(sub)
     from evaluation.dagger_commands import register_dagger
     register_dagger(sub)
 

@@ -13,11 +13,28 @@ from __future__ import annotations
 
 import os
 from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 from evaluation.errors import EvalConfigError
+from evaluation.runtime import RUNTIME_FILE, RUNTIME_KEYS
 from evaluation.store import KEY_FIELDS, RESULTS_FILE, read_records, record_key
+
+
+@dataclass(frozen=True)
+class StoreKind:
+    """What a results dir of one kind holds: its file, the key of a record, the field naming the
+    method (a sweep's `method`, a runtime trial's `policy`) and the command that writes it."""
+
+    results_file: str
+    key_fields: tuple[str, ...]
+    method_field: str
+    written_by: str
+
+
+SWEEP = StoreKind(RESULTS_FILE, KEY_FIELDS, "method", "cloudedge eval sweep")
+RUNTIME = StoreKind(RUNTIME_FILE, RUNTIME_KEYS, "policy", "cloudedge eval runtime")
 
 
 def _same_dir(a: Path, b: Path) -> bool:
@@ -25,9 +42,9 @@ def _same_dir(a: Path, b: Path) -> bool:
 
 
 def gather_records(dirs: Sequence[Path], take: Mapping[str, Path] | None = None,
-                   suites: Sequence[str] | None = None) -> list[dict[str, Any]]:
+                   suites: Sequence[str] | None = None, kind: StoreKind = SWEEP) -> list[dict[str, Any]]:
     """Records of `dirs` (in order), plus any dir of `take` not among them.  A method named in
-    `take` is read only from its dir there; `suites`, when given, keeps those suites only."""
+    `take` is read only from its dir there; `suites`, when given, keeps those suites only (sweeps)."""
     from evaluation.weights_id import WeightsId, distinct_weights, record_id
 
     take = {m: Path(d) for m, d in (take or {}).items()}
@@ -39,12 +56,12 @@ def gather_records(dirs: Sequence[Path], take: Mapping[str, Path] | None = None,
     taken: dict[str, int] = {m: 0 for m in take}
     present: dict[Path, set[str]] = {}
     for d in order:
-        path = d / RESULTS_FILE
+        path = d / kind.results_file
         if not path.is_file():
-            raise EvalConfigError(f"--results {d}: no {RESULTS_FILE} there (run `cloudedge eval sweep` first)")
+            raise EvalConfigError(f"--results {d}: no {kind.results_file} there (run `{kind.written_by}` first)")
         present[d] = set()
-        for r in read_records(path):
-            m = r["method"]
+        for r in read_records(path, kind.key_fields):
+            m = r[kind.method_field]
             present[d].add(m)
             if m in take and not _same_dir(take[m], d):
                 continue
@@ -52,12 +69,12 @@ def gather_records(dirs: Sequence[Path], take: Mapping[str, Path] | None = None,
                 continue
             if m in take:
                 taken[m] += 1
-            key = record_key(r)
+            key = record_key(r, kind.key_fields)
             if key in kept:
                 prev, prev_dir = kept[key]
                 a, b = record_id(prev), record_id(r)
                 if prev["success"] != r["success"] or (a is not None and b is not None and not a.same_as(b)):
-                    episode = ", ".join(f"{f} {v}" for f, v in zip(KEY_FIELDS, key))
+                    episode = ", ".join(f"{f} {v}" for f, v in zip(kind.key_fields, key))
                     raise EvalConfigError(f"{prev_dir} and {d} both hold the episode ({episode}) with different "
                                           f"weights or outcome; choose one dir for {m} with --from {m}=DIR")
                 continue
@@ -72,7 +89,7 @@ def gather_records(dirs: Sequence[Path], take: Mapping[str, Path] | None = None,
     for r, d in kept.values():
         rid = record_id(r)
         if rid is not None:
-            found.setdefault(r["method"], {}).setdefault(rid, d)
+            found.setdefault(r[kind.method_field], {}).setdefault(rid, d)
     for m, ids in sorted(found.items()):
         distinct = distinct_weights(ids)
         if len(distinct) > 1:
@@ -83,7 +100,7 @@ def gather_records(dirs: Sequence[Path], take: Mapping[str, Path] | None = None,
 
 
 def parse_take(items: Sequence[str]) -> dict[str, Path]:
-    """`--from METHOD=DIR` values as {method: dir}; a method named twice is an error."""
+    """`--from METHOD=DIR` (or POLICY=DIR) values as {method: dir}; a method named twice is an error."""
     out: dict[str, Path] = {}
     for text in items:
         m, sep, d = text.partition("=")

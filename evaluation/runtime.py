@@ -24,6 +24,7 @@ from evaluation.store import ResultsStore
 logger = logging.getLogger(__name__)
 
 RUNTIME_KEYS: tuple[str, ...] = ("policy", "variant", "rtt_ms", "episode")
+RUNTIME_FILE = "runtime.jsonl"
 PROFILES: dict[int, str] = {0: "rtt0", 400: "rtt400", 1000: "rtt1000"}
 POLICIES: tuple[str, ...] = ("cloudedge", "single-path")
 VARIANTS: tuple[str, ...] = ("static", "dynamic")
@@ -169,7 +170,7 @@ def run_runtime(cfg: RuntimeConfig, out_dir: Path, progress: bool = True,
     t0 = time.monotonic()
     cells = [(p, r, v) for p in cfg.policies for r in cfg.rtt_ms for v in cfg.variants]
     weights = {p: policy_weights(p, cfg) for p in cfg.policies}
-    with ResultsStore(out_dir / "runtime.jsonl", RUNTIME_KEYS) as store:
+    with ResultsStore(out_dir / RUNTIME_FILE, RUNTIME_KEYS) as store:
         for p in cfg.policies:
             check_resume(p, weights[p], [r for r in store.records.values() if r["policy"] == p], store.path)
         bar = tqdm(total=len(cells) * cfg.trials, desc="runtime", unit="trial", disable=not progress,

@@ -28,6 +28,53 @@ def register_runtime(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(handler=_runtime)
 
 
+def register_runtime_report(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("runtime-report", help="the runtime table from stored trials of one or more runtime dirs",
+                       description="Rebuild the runtime table (static/dynamic success per policy and added RTT) from "
+                                   "OUT/runtime.jsonl of one or more `cloudedge eval runtime` dirs, running nothing: "
+                                   "a re-run policy's trials beside another dir's baseline trials, say. A trial two "
+                                   "dirs hold is counted once; a policy run with two sets of weights is refused "
+                                   "until --from names its dir.")
+    p.add_argument("--results", nargs="+", required=True, help="runtime dir(s) holding runtime.jsonl")
+    p.add_argument("--from", dest="take", action="append", default=[], metavar="POLICY=DIR",
+                   help="read POLICY's trials from DIR only (DIR is read even if not among --results; repeatable)")
+    p.add_argument("--out", default=None, help="write runtime_table.md here (default: nowhere)")
+    p.add_argument("--update-doc", default=None, help="markdown file whose <!-- BEGIN/END runtime-table --> block "
+                   "to rewrite")
+    p.add_argument("--json", action="store_true", help="print the table and the trial counts as JSON")
+    p.set_defaults(handler=_runtime_report)
+
+
+def _runtime_report(args: argparse.Namespace) -> int:
+    from evaluation.errors import EvaluationError
+    from evaluation.report_inputs import RUNTIME, gather_records, parse_take
+    from evaluation.runtime import runtime_table
+
+    try:
+        records = gather_records([Path(d) for d in args.results], parse_take(args.take), kind=RUNTIME)
+        if not records:
+            raise EvaluationError(f"--results {' '.join(args.results)}: no trials stored")
+        table = runtime_table(records)
+        if args.out:
+            Path(args.out).mkdir(parents=True, exist_ok=True)
+            (Path(args.out) / "runtime_table.md").write_text(table + "\n")
+        if args.update_doc:
+            from evaluation.report import publish
+
+            publish(Path(args.update_doc), {"runtime-table": table}, [], "runtime")
+    except (EvaluationError, OSError) as exc:
+        print(f"cloudedge eval runtime-report: {exc}", file=sys.stderr)
+        return 2
+    if args.json:
+        counts: dict[str, int] = {}
+        for r in records:
+            counts[r["policy"]] = counts.get(r["policy"], 0) + 1
+        print(json.dumps({"table": table, "trials": counts}, indent=1))
+    else:
+        print(table)
+    return 0
+
+
 def _runtime(args: argparse.Namespace) -> int:
     from evaluation.errors import EvalConfigError, EvaluationError
     from evaluation.runtime import RuntimeConfig, run_runtime

@@ -93,3 +93,28 @@ def test_report_cli_from_and_suites(tmp_path) -> None:
     assert cells == {("cloudedge", "spatial"): 50.0, ("vlash", "spatial"): 50.0}
     bad = subprocess.run(cmd + ["--suites", "spatial,moon"], capture_output=True, text=True, timeout=60)
     assert bad.returncode == 2 and "['moon'] unknown; valid: ['spatial'" in bad.stderr
+
+
+def test_runtime_report_takes_a_rerun_policy_beside_stored_baseline_trials(tmp_path) -> None:
+    def trials(d: Path, policy: str, weights: str, successes: list[bool]) -> Path:
+        d.mkdir(parents=True, exist_ok=True)
+        recs = [{"policy": policy, "variant": "dynamic", "rtt_ms": 1000, "episode": i, "success": s,
+                 "weights_sha": weights, "weights_file_sha": "f" + weights} for i, s in enumerate(successes)]
+        with open(d / "runtime.jsonl", "a") as fh:
+            fh.write("".join(json.dumps(r) + "\n" for r in recs))
+        return d
+
+    old = trials(trials(tmp_path / "old", "cloudedge", "w0", [False, False]), "single-path", "s", [False, True])
+    new = trials(tmp_path / "new", "cloudedge", "w1", [True, True])
+    cmd = [sys.executable, "-m", "cloudedge", "eval", "runtime-report", "--results", str(old), str(new)]
+    bad = subprocess.run(cmd, capture_output=True, text=True, timeout=60)
+    assert bad.returncode == 2 and "choose one dir for cloudedge with --from cloudedge=DIR" in bad.stderr
+    doc = tmp_path / "doc.md"
+    doc.write_text("<!-- BEGIN runtime-table -->\n<!-- END runtime-table -->\n")
+    res = subprocess.run(cmd[:-1] + ["--from", f"cloudedge={new}", "--update-doc", str(doc), "--json"],
+                         capture_output=True, text=True, timeout=60)
+    assert res.returncode == 0, res.stderr[-2000:]
+    out = json.loads(res.stdout)
+    assert out["trials"] == {"cloudedge": 2, "single-path": 2}
+    assert "| cloudedge | not run/100 (n=2) |" in out["table"] and "| single-path | not run/50 (n=2) |" in out["table"]
+    assert out["table"] in doc.read_text()
