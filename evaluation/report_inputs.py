@@ -37,10 +37,6 @@ SWEEP = StoreKind(RESULTS_FILE, KEY_FIELDS, "method", "cloudedge eval sweep")
 RUNTIME = StoreKind(RUNTIME_FILE, RUNTIME_KEYS, "policy", "cloudedge eval runtime")
 
 
-def _same_dir(a: Path, b: Path) -> bool:
-    return os.path.realpath(a) == os.path.realpath(b)
-
-
 def gather_records(dirs: Sequence[Path], take: Mapping[str, Path] | None = None,
                    suites: Sequence[str] | None = None, kind: StoreKind = SWEEP) -> list[dict[str, Any]]:
     """Records of `dirs` (in order), plus any dir of `take` not among them.  A method named in
@@ -48,14 +44,14 @@ def gather_records(dirs: Sequence[Path], take: Mapping[str, Path] | None = None,
     from evaluation.weights_id import WeightsId, distinct_weights, record_id
 
     take = {m: Path(d) for m, d in (take or {}).items()}
-    order: list[Path] = []
+    take_real = {m: os.path.realpath(d) for m, d in take.items()}
+    order: dict[str, Path] = {}  # each dir once (by its real path), as first spelled, in order
     for d in [*map(Path, dirs), *take.values()]:
-        if not any(_same_dir(d, o) for o in order):
-            order.append(d)
+        order.setdefault(os.path.realpath(d), d)
     kept: dict[tuple[Any, ...], tuple[dict[str, Any], Path]] = {}
     taken: dict[str, int] = {m: 0 for m in take}
     present: dict[Path, set[str]] = {}
-    for d in order:
+    for real, d in order.items():
         path = d / kind.results_file
         if not path.is_file():
             raise EvalConfigError(f"--results {d}: no {kind.results_file} there (run `{kind.written_by}` first)")
@@ -63,7 +59,7 @@ def gather_records(dirs: Sequence[Path], take: Mapping[str, Path] | None = None,
         for r in read_records(path, kind.key_fields):
             m = r[kind.method_field]
             present[d].add(m)
-            if m in take and not _same_dir(take[m], d):
+            if m in take and take_real[m] != real:
                 continue
             if suites is not None and r["suite"] not in suites:
                 continue
@@ -81,7 +77,7 @@ def gather_records(dirs: Sequence[Path], take: Mapping[str, Path] | None = None,
             kept[key] = (r, d)
     for m, n in taken.items():
         if n == 0:
-            d = next(o for o in order if _same_dir(o, take[m]))
+            d = order[take_real[m]]
             raise EvalConfigError(f"--from {m}={take[m]}: no {m} records there"
                                   f"{' in the chosen suites' if suites is not None and m in present[d] else ''}; "
                                   f"methods there: {sorted(present[d])}")
