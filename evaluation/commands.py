@@ -217,18 +217,12 @@ def _report(args: argparse.Namespace) -> int:
             unknown = [s for s in suites if s not in SUITES]
             if unknown or not suites:
                 raise _cli_error(f"--suites {args.suites!r}: {unknown or 'none given'} unknown; valid: {list(SUITES)}")
-        records = gather_records([Path(r) for r in args.results], parse_take(args.take), suites)
+        methods = None if args.methods is None else (_csv(args.methods) or [])
+        records = gather_records([Path(r) for r in args.results], parse_take(args.take), suites, methods=methods)
         if not records:
             raise _cli_error(f"no records to report (--results {' '.join(args.results)}"
-                             f"{f' --suites {args.suites}' if suites is not None else ''})")
-        if args.methods is not None:
-            present = sorted({r["method"] for r in records})
-            wanted = _csv(args.methods) or []
-            unknown = [m for m in wanted if m not in present]
-            if unknown or not wanted:
-                raise _cli_error(f"--methods {args.methods!r}: {unknown or 'none given'} not in the results; "
-                                 f"valid: {present}")
-            records = [r for r in records if r["method"] in wanted]
+                             f"{f' --suites {args.suites}' if suites is not None else ''}"
+                             f"{f' --methods {args.methods}' if methods is not None else ''})")
         out = Path(args.out or args.results[0])
         rep = write_report(records, out, args.ablation_d_max)
         if args.update_doc:

@@ -38,9 +38,12 @@ RUNTIME = StoreKind(RUNTIME_FILE, RUNTIME_KEYS, "policy", "cloudedge eval runtim
 
 
 def gather_records(dirs: Sequence[Path], take: Mapping[str, Path] | None = None,
-                   suites: Sequence[str] | None = None, kind: StoreKind = SWEEP) -> list[dict[str, Any]]:
+                   suites: Sequence[str] | None = None, kind: StoreKind = SWEEP,
+                   methods: Sequence[str] | None = None) -> list[dict[str, Any]]:
     """Records of `dirs` (in order), plus any dir of `take` not among them.  A method named in
-    `take` is read only from its dir there; `suites`, when given, keeps those suites only (sweeps)."""
+    `take` is read only from its dir there; `suites`, when given, keeps those suites only (sweeps);
+    `methods`, when given, keeps those methods only, before the weights are checked, so a method
+    left out needs no `--from` (each must be in the dirs: an error lists the ones there)."""
     from evaluation.weights_id import WeightsId, distinct_weights, record_id
 
     take = {m: Path(d) for m, d in (take or {}).items()}
@@ -59,6 +62,8 @@ def gather_records(dirs: Sequence[Path], take: Mapping[str, Path] | None = None,
         for r in read_records(path, kind.key_fields):
             m = r[kind.method_field]
             present[d].add(m)
+            if methods is not None and m not in methods:
+                continue
             if m in take and take_real[m] != real:
                 continue
             if suites is not None and r["suite"] not in suites:
@@ -76,11 +81,17 @@ def gather_records(dirs: Sequence[Path], take: Mapping[str, Path] | None = None,
                 continue
             kept[key] = (r, d)
     for m, n in taken.items():
-        if n == 0:
+        if n == 0 and (methods is None or m in methods):
             d = order[take_real[m]]
             raise EvalConfigError(f"--from {m}={take[m]}: no {m} records there"
                                   f"{' in the chosen suites' if suites is not None and m in present[d] else ''}; "
                                   f"methods there: {sorted(present[d])}")
+    if methods is not None:
+        everywhere = sorted(set().union(*present.values()))
+        unknown = [m for m in methods if m not in everywhere]
+        if unknown or not methods:
+            raise EvalConfigError(f"--methods {','.join(methods)!r}: {unknown or 'none given'} not in the results; "
+                                  f"valid: {everywhere}")
     found: dict[str, dict[WeightsId, Path]] = {}
     for r, d in kept.values():
         rid = record_id(r)

@@ -56,6 +56,20 @@ def test_one_method_from_two_heads_is_refused_unless_from_picks_one(tmp_path) ->
     assert len(gather_records([base, clash], take={"cloudedge": clash})) == 4
 
 
+def test_methods_filter_comes_before_the_weights_check(tmp_path) -> None:
+    base = _store(tmp_path / "full", _recs("cloudedge", "spatial", "old", [True]) + _recs("vlash", "spatial", "v", [True]))
+    new = _store(tmp_path / "new", _recs("cloudedge", "spatial", "new", [False], first=5))
+    # cloudedge ran two heads, but a report of vlash alone does not need --from cloudedge
+    recs = gather_records([base, new], methods=["vlash"])
+    assert [(r["method"], r["weights_sha"]) for r in recs] == [("vlash", "v")]
+    assert len(gather_records([base, new], take={"cloudedge": new}, methods=["vlash"])) == 1
+    with pytest.raises(EvalConfigError, match=r"--methods 'vlash,oft': \['oft'\] not in the results; "
+                                              r"valid: \['cloudedge', 'vlash'\]"):
+        gather_records([base, new], methods=["vlash", "oft"])
+    with pytest.raises(EvalConfigError, match="different weights"):
+        gather_records([base, new], methods=["cloudedge"])
+
+
 def test_from_a_dir_without_the_method_and_the_suites_filter(tmp_path) -> None:
     a = _store(tmp_path / "a", _recs("cloudedge", "spatial", "w", [True]) + _recs("cloudedge", "long", "w", [False])
                + _recs("vlash", "spatial", "v", [True]))
