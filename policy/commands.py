@@ -8,15 +8,22 @@ import json
 import logging
 import sys
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from policy.config import CAMERAS, EDGE_FEATURES, GRIPPER_OUTPUTS
 from sim.errors import SimError
+
+if TYPE_CHECKING:
+    from policy.config import TrainConfig
+    from policy.grounding import GroundingData
 
 logger = logging.getLogger(__name__)
 
 PRESET_NAMES = ("single_path", "cloudedge", "ablate_no_vision", "ablate_large_encoder",
                 "ablate_fresh_only", "ablate_stale_only", "ablate_both", "cloudedge_edge_proprio",
-                "single_path_spatial", "cloudedge_spatial", "cloudedge_tail")
+                "single_path_spatial", "cloudedge_spatial", "cloudedge_tail", "single_path_ground",
+                "cloudedge_tail_ground")
+GROUNDING_SUITE_CHOICES = ("spatial", "object", "goal", "pilot")  # suites with single-goal tasks
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -47,6 +54,17 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                    help="stage 2: add W × the L1 of an auxiliary waypoint output read from z_t (the offset of the "
                         "expert's next gripper-switch EE position from the current one; training only, "
                         "docs/training.md). 0 / absent: off, as in the paper")
+    p.add_argument("--grounding-weight", type=float, default=None, metavar="W",
+                   help="add W × the L1 of an auxiliary output read from h: the world xy of the instruction's goal "
+                        "object and place site, on rendered reset scenes where every instruction of a scene's "
+                        "suite names its own object (training only; the *_ground presets: 0.5; docs/training.md, "
+                        "'Grounding scenes'). 0: off, as in the paper")
+    p.add_argument("--grounding-scenes", type=int, default=None, metavar="N",
+                   help="reset layouts rendered per scene group for the grounding auxiliary (default 1500; "
+                        "cached under <cache-dir>/grounding)")
+    p.add_argument("--grounding-suites", default=None, metavar="SUITES",
+                   help=f"comma-separated suites whose single-goal tasks label the grounding scenes, from "
+                        f"{','.join(GROUNDING_SUITE_CHOICES)} (default spatial,object,goal)")
     p.add_argument("--ema-decay", type=float, default=None, metavar="D",
                    help="keep an exponential moving average of the trainable weights, decay D per step (e.g. "
                         "0.995: about the last 200 steps); the checkpoint in --out holds the average and "
@@ -162,6 +180,33 @@ def load_demo_arrays(args: argparse.Namespace):  # -> sim.demos.DemoArrays
     return demos
 
 
+def load_grounding_data(cfg: "TrainConfig", cache_root: Path | None = None, progress: bool = True
+                        ) -> "GroundingData":
+    """The grounding scenes of `cfg` (grounding_suites × grounding_scenes, its model's backbone trunk
+    and cameras): read from the cache, or rendered (sim.grounding_scenes), encoded and cached."""
+    from tqdm import tqdm
+
+    from policy.feature_cache import default_cache_root
+    from policy.grounding import cache_path, encode_scenes, load_grounding, save_grounding
+    from sim.grounding_scenes import GROUNDING_SEED_START, render_grounding_scenes, scene_groups
+
+    m = cfg.model
+    path = cache_path(cache_root or default_cache_root(), m.image_trunk, tuple(m.backbone_cameras),
+                      tuple(cfg.grounding_suites), cfg.grounding_scenes, GROUNDING_SEED_START)
+    if path.is_file():
+        logger.info("grounding scenes from %s", path)
+        return load_grounding(path)
+    total = len(scene_groups(cfg.grounding_suites)) * cfg.grounding_scenes
+    with tqdm(total=total, desc="render grounding scenes", unit="scene", disable=not progress,
+              dynamic_ncols=True) as bar:
+        scenes = render_grounding_scenes(cfg.grounding_suites, cfg.grounding_scenes, GROUNDING_SEED_START,
+                                         tuple(m.backbone_cameras), progress=bar.update)
+    data = encode_scenes(scenes, m.image_trunk, tuple(m.backbone_cameras))
+    save_grounding(path, data)
+    logger.info("grounding scenes: %d scenes, %d pairs → %s", scenes.num_scenes, len(data.pair_scene), path)
+    return data
+
+
 def _train(args: argparse.Namespace) -> int:
     """Train one config, or several in sequence in one process (one demo load, one cache pass)."""
     import dataclasses
@@ -209,6 +254,19 @@ def _train(args: argparse.Namespace) -> int:
     if args.waypoint_weight is not None:
         overrides["waypoint_weight"] = args.waypoint_weight
         model_overrides["waypoint_aux"] = args.waypoint_weight > 0
+    if args.grounding_weight is not None:
+        overrides["grounding_weight"] = args.grounding_weight
+        model_overrides["grounding_aux"] = args.grounding_weight > 0
+    if args.grounding_scenes is not None:
+        overrides["grounding_scenes"] = args.grounding_scenes
+    if args.grounding_suites is not None:
+        suites = tuple(x.strip() for x in args.grounding_suites.split(",") if x.strip())
+        bad = [x for x in suites if x not in GROUNDING_SUITE_CHOICES]
+        if bad or not suites:
+            print(f"--grounding-suites {args.grounding_suites!r}: unknown {bad}; valid: "
+                  f"{', '.join(GROUNDING_SUITE_CHOICES)}", file=sys.stderr)
+            return 2
+        overrides["grounding_suites"] = suites
     cfgs = []
     try:
         for i, name in enumerate(names):
@@ -241,9 +299,12 @@ def _train(args: argparse.Namespace) -> int:
                 # stage 2 starts from the stage-1 model trained in this same invocation, if any
                 stage1 = Path(cfg.init_from).name if cfg.init_from else ""
                 init = Path(args.init or (outs[stage1] if stage1 in outs else cfg.init_from))
+            grounding = (load_grounding_data(cfg, Path(args.cache_dir) if args.cache_dir else None,
+                                             progress=not args.no_progress)
+                         if cfg.grounding_weight > 0 else None)
             trainer = Trainer(cfg, data, outs[cfg.name], init_from=init,
                               demos_path=f"{' '.join(args.demos)} (max {args.max_episodes_per_task or 'all'} "
-                                                         f"episodes/task)")
+                                                         f"episodes/task)", grounding=grounding)
             if args.resume:
                 trainer.load_state()
             summaries[cfg.name] = summary = trainer.run(progress=not args.no_progress)

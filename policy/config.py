@@ -14,6 +14,8 @@ Presets (`cloudedge train --config NAME`):
                          (Table 2a's rows differ only in what the row names)
   cloudedge_edge_proprio `cloudedge` plus current proprio fed to the edge head (not in the paper)
   cloudedge_tail         `cloudedge` with the edge encoder's last block fine-tuned (not in the paper)
+  single_path_ground     `single_path` plus the grounding auxiliary on rendered reset scenes (not in the paper)
+  cloudedge_tail_ground  `cloudedge_tail` on a `single_path_ground` backbone, with the auxiliary kept
   single_path_spatial    `single_path` plus the trainable spatial-keypoint image pathway (policy/spatial.py)
   cloudedge_spatial      `cloudedge` on a `single_path_spatial` backbone
 """
@@ -112,6 +114,10 @@ class ModelConfig:
     # its blocks in stage 2; z_t is then the copy's 4×4 stride-32 map of each edge camera
     # (policy/edge_tail.py).
     edge_tail_blocks: int = 0
+    # Auxiliary grounding output (training only; inference ignores it): an MLP from the mean of h over
+    # the action queries to the world xy of the instruction's goal object and goal site, in table
+    # units (policy/grounding.py).  Trained with TrainConfig.grounding_weight on rendered reset scenes.
+    grounding_aux: bool = False
 
     def __post_init__(self) -> None:
         for name in ("chunk_len", "action_dim", "proprio_dim", "image_size_px", "d_model", "n_layers",
@@ -208,6 +214,14 @@ class TrainConfig:
     # learning rate of the trainable edge-encoder tail (model.edge_tail_blocks) as a fraction of `lr`: its
     # weights start pretrained, the head's from scratch
     edge_tail_lr_scale: float = 0.1
+    # Grounding auxiliary (model.grounding_aux; policy/grounding.py): each step adds grounding_weight ×
+    # the L1 of the grounding output on grounding_batch (scene, instruction) pairs drawn from
+    # grounding_scenes rendered reset layouts per scene group of grounding_suites (sim.grounding_scenes);
+    # 0 = off (paper-faithful)
+    grounding_weight: float = 0.0
+    grounding_batch: int = 32
+    grounding_scenes: int = 1500
+    grounding_suites: tuple[str, ...] = ("spatial", "object", "goal")
 
     def __post_init__(self) -> None:
         _check_choice("stage", self.stage, STAGES)
@@ -233,6 +247,16 @@ class TrainConfig:
         if len({*self.ema_extra_decays, self.ema_decay}) != len(self.ema_extra_decays) + 1:
             raise ConfigError(f"ema_extra_decays={list(self.ema_extra_decays)}: each decay once, none equal to "
                               f"ema_decay={self.ema_decay}")
+        if self.grounding_weight < 0:
+            raise ConfigError(f"grounding_weight={self.grounding_weight} must be >= 0")
+        if (self.grounding_weight > 0) != self.model.grounding_aux:
+            raise ConfigError(f"grounding_weight={self.grounding_weight} needs model.grounding_aux="
+                              f"{self.grounding_weight > 0} (got {self.model.grounding_aux}); --grounding-weight "
+                              f"sets both")
+        for name in ("grounding_batch", "grounding_scenes"):
+            _check_positive(name, getattr(self, name))
+        if self.grounding_weight > 0 and not self.grounding_suites:
+            raise ConfigError("grounding_suites must name at least one suite when grounding_weight > 0")
         if (self.waypoint_weight > 0) != self.model.waypoint_aux:
             raise ConfigError(f"waypoint_weight={self.waypoint_weight} needs model.waypoint_aux="
                               f"{self.waypoint_weight > 0} (got {self.model.waypoint_aux}); --waypoint-weight sets both")
@@ -256,6 +280,8 @@ _CLOUDEDGE = ModelConfig(head="vision", edge_encoder="lite0", lora_rank=8, edge_
                          edge_feature="map", gripper_output="binary")
 _SPATIAL = 32  # keypoints of the *_spatial presets
 SHIPPED_EMA_DECAY = 0.995  # the `cloudedge` preset's weight average (about the last 200 steps)
+
+GROUNDING_WEIGHT = 0.5  # the *_ground presets' TrainConfig.grounding_weight
 
 PRESETS: dict[str, TrainConfig] = {
     "single_path": TrainConfig(name="single_path", stage="single", model=_SINGLE, steps=3000),
@@ -284,6 +310,16 @@ PRESETS: dict[str, TrainConfig] = {
     "cloudedge_tail": TrainConfig(name="cloudedge_tail", stage="dualpath",
                                   model=dataclasses.replace(_CLOUDEDGE, edge_feature="map16", edge_tail_blocks=1),
                                   init_from="checkpoints/single_path", steps=2000, ema_decay=SHIPPED_EMA_DECAY),
+    # not in the paper: the grounding auxiliary on rendered reset scenes (policy/grounding.py), in stage 1
+    # and, from that stage 1, in the edge-tail stage 2
+    "single_path_ground": TrainConfig(name="single_path_ground", stage="single",
+                                      model=dataclasses.replace(_SINGLE, grounding_aux=True), steps=3000,
+                                      grounding_weight=GROUNDING_WEIGHT),
+    "cloudedge_tail_ground": TrainConfig(name="cloudedge_tail_ground", stage="dualpath",
+                                         model=dataclasses.replace(_CLOUDEDGE, edge_feature="map16",
+                                                                   edge_tail_blocks=1, grounding_aux=True),
+                                         init_from="runs/train/single_path_ground", steps=2000,
+                                         ema_decay=SHIPPED_EMA_DECAY, grounding_weight=GROUNDING_WEIGHT),
     "single_path_spatial": TrainConfig(name="single_path_spatial", stage="single",
                                        model=dataclasses.replace(_SINGLE, spatial_keypoints=_SPATIAL),
                                        steps=3000),

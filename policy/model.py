@@ -46,6 +46,10 @@ class PolicyModel(nn.Module):
         if cfg.lora_rank > 0:
             apply_lora(self.backbone, cfg.lora_rank, cfg.lora_alpha)
         self.head: nn.Module = L1RegressionHead(cfg) if cfg.head == "single" else VisionAugmentedHead(cfg)
+        if cfg.grounding_aux:  # training only (policy/grounding.py): object and site xy from mean-pooled h
+            d = cfg.d_model
+            self.grounding_head = nn.Sequential(nn.LayerNorm(d), nn.Linear(d, cfg.head_hidden), nn.GELU(),
+                                                nn.Linear(cfg.head_hidden, 4))
         # Action bounds normalisation (OpenVLA's BOUNDS_Q99): a_norm = 2 (a - q01) / (q99 - q01) - 1.
         self.register_buffer("action_q01", -torch.ones(cfg.action_dim))
         self.register_buffer("action_q99", torch.ones(cfg.action_dim))
@@ -125,6 +129,13 @@ class PolicyModel(nn.Module):
         """f_θ on cached/frozen inputs → h (B, L, D).  `lang`: raw sentence embeddings (B, 384);
         `keypoints`: `self.keypoints(images)` when the config has the spatial pathway."""
         return self.backbone(img_tokens, (lang - self.lang_mean) @ self.lang_whiten, proprio_norm, keypoints)
+
+    def ground(self, h: torch.Tensor) -> torch.Tensor:
+        """The grounding auxiliary (cfg.grounding_aux): h (B, L, D) → (B, 4) the goal object's and the
+        goal site's world xy in table units (policy.grounding)."""
+        if not self.cfg.grounding_aux:
+            raise ConfigError("ground: this model has no grounding output (model.grounding_aux=False)")
+        return self.grounding_head(h.mean(1))
 
     def act(self, h: torch.Tensor, z: torch.Tensor | None = None,
             proprio_norm: torch.Tensor | None = None) -> torch.Tensor:

@@ -28,6 +28,7 @@ from policy.config import ModelConfig, TrainConfig, to_dict, train_config_from_d
 from policy.episodes import EpisodeIndex, holdout_episodes
 from policy.errors import CheckpointError, CheckpointMismatchError, ConfigError
 from policy.feature_cache import DemoArraysLike, FeatureCache, build_cache, fingerprint
+from policy.grounding import GroundingData, grounding_eval, grounding_loss, make_grounding_batch
 from policy.heads import WAYPOINT_SCALE_M
 from policy.lora import apply_lora, freeze_all_but_lora
 from policy.model import STAT_BUFFERS, PolicyModel
@@ -266,6 +267,8 @@ def build_model(cfg: TrainConfig, data: TrainData, init_from: Path | None) -> Po
     backbone.load_state_dict(base.backbone.state_dict(), strict=True)
     apply_lora(backbone, cfg.model.lora_rank, cfg.model.lora_alpha)
     model.backbone = backbone
+    if cfg.model.grounding_aux and base.cfg.grounding_aux:  # keep what stage 1 learned to read from h
+        model.grounding_head.load_state_dict(base.grounding_head.state_dict(), strict=True)
     for name in STAT_BUFFERS:
         getattr(model, name).copy_(getattr(base, name))
     return model
@@ -304,9 +307,13 @@ class Trainer:
     """One training run with resumable state in `out_dir`."""
 
     def __init__(self, cfg: TrainConfig, data: TrainData, out_dir: Path, init_from: Path | None = None,
-                 demos_path: str | None = None) -> None:
+                 demos_path: str | None = None, grounding: GroundingData | None = None) -> None:
+        if cfg.grounding_weight > 0 and grounding is None:
+            raise ConfigError(f"{cfg.name}: grounding_weight={cfg.grounding_weight} needs the grounding scenes "
+                              f"(policy.grounding.GroundingData)")
         self.cfg = cfg
         self.data = data
+        self.grounding = grounding if cfg.grounding_weight > 0 else None
         self.out_dir = Path(out_dir)
         self.demos_path = demos_path
         torch.manual_seed(cfg.seed)
@@ -322,6 +329,7 @@ class Trainer:
         self.elapsed_s = 0.0
         self.recent: list[tuple[float, float, float]] = []  # (loss, L_fresh, L_stale) of recent steps
         self.recent_waypoint: list[float] = []  # auxiliary waypoint L1 of recent steps (waypoint_weight > 0)
+        self.recent_ground: list[float] = []  # grounding L1 of recent steps (grounding_weight > 0)
 
     # -- resumable state -------------------------------------------------------------------------
     def save_state(self) -> None:
@@ -344,7 +352,7 @@ class Trainer:
         tmp.replace(self.out_dir / STATE_TENSORS)
         state = {"step": self.step, "elapsed_s": self.elapsed_s, "train": to_dict(self.cfg),
                  "rng": self.rng.bit_generator.state, "recent": self.recent[-100:],
-                 "recent_waypoint": self.recent_waypoint[-100:],
+                 "recent_waypoint": self.recent_waypoint[-100:], "recent_ground": self.recent_ground[-100:],
                  "fingerprint": self.data.fingerprint, "init_from": self.init_from}
         (self.out_dir / STATE_JSON).write_text(json.dumps(state))
 
@@ -383,6 +391,7 @@ class Trainer:
         self.elapsed_s = float(state["elapsed_s"])
         self.recent = [tuple(r) for r in state["recent"]]
         self.recent_waypoint = [float(v) for v in state.get("recent_waypoint", [])]
+        self.recent_ground = [float(v) for v in state.get("recent_ground", [])]
         logger.info("resumed %s at step %d", self.out_dir, self.step)
 
     # -- loop --------------------------------------------------------------------------------------
@@ -404,6 +413,12 @@ class Trainer:
         if "l_waypoint" in extras:
             self.recent_waypoint.append(extras["l_waypoint"])
             del self.recent_waypoint[:-100]
+        if self.grounding is not None:
+            pairs = self.rng.choice(self.grounding.train_pairs, size=self.cfg.grounding_batch)
+            l_g = grounding_loss(self.model, make_grounding_batch(self.grounding, pairs))
+            loss = loss + self.cfg.grounding_weight * l_g
+            self.recent_ground.append(float(l_g.detach()))
+            del self.recent_ground[:-100]
         self.opt.zero_grad(set_to_none=True)
         loss.backward()
         torch.nn.utils.clip_grad_norm_(self.params, 1.0)
@@ -443,10 +458,14 @@ class Trainer:
                            if self.recent_waypoint else None)
                     if l_w is not None:
                         post["waypoint"] = f"{l_w:.3f}"
+                    l_g = float(np.mean(self.recent_ground[-self.cfg.log_every:])) if self.recent_ground else None
+                    if l_g is not None:
+                        post["ground"] = f"{l_g:.3f}"
                     bar.set_postfix(post)
                     log.write(json.dumps({"step": self.step, "loss": mean[0], "l_fresh": mean[1],
                                           "l_stale": None if math.isnan(mean[2]) else mean[2],
                                           **({"l_waypoint": l_w} if l_w is not None else {}),
+                                          **({"l_ground": l_g} if l_g is not None else {}),
                                           "lambda": lam,
                                           "lr": lr_at(self.step - 1, self.cfg),
                                           "elapsed_s": round(self.elapsed_s, 1)}) + "\n")
@@ -456,6 +475,7 @@ class Trainer:
         bar.close()
         self.save_state()
         summary = self.summary()
+        self._add_grounding_eval(summary)
         if self.ema is None:
             save_checkpoint(self.out_dir, self.model, summary)
             return summary
@@ -464,14 +484,22 @@ class Trainer:
         summary["summary"].update(weights="ema", ema_updates=self.ema.updates)
         for extra in self.extra_emas:
             with extra.swapped_in():
-                save_checkpoint(extra_average_dir(self.out_dir, extra.decay), self.model,
-                                {**summary, "summary": {**summary["summary"], "weights": f"ema {extra.decay:g}",
-                                                        "ema_updates": extra.updates}})
+                extra_summary = {**summary, "summary": {**summary["summary"], "weights": f"ema {extra.decay:g}",
+                                                        "ema_updates": extra.updates}}
+                self._add_grounding_eval(extra_summary)
+                save_checkpoint(extra_average_dir(self.out_dir, extra.decay), self.model, extra_summary)
         with self.ema.swapped_in():
+            summary = {**summary, "summary": dict(summary["summary"])}
+            self._add_grounding_eval(summary)
             save_checkpoint(self.out_dir, self.model, summary)
         logger.info("%s: weight average in %s, last step's weights in %s", self.cfg.name, self.out_dir,
                     self.out_dir / RAW_SUBDIR)
         return summary
+
+    def _add_grounding_eval(self, summary: dict[str, Any]) -> None:
+        """Score the weights now in the model on the held-out grounding pairs (grounding runs only)."""
+        if self.grounding is not None:
+            summary["summary"]["grounding_heldout"] = grounding_eval(self.model, self.grounding)
 
     def summary(self) -> dict[str, Any]:
         final = _column_means(self.recent)
@@ -484,6 +512,7 @@ class Trainer:
                 "final_loss_last100": float(final[0]), "final_l_fresh_last100": float(final[1]),
                 "final_l_stale_last100": None if math.isnan(final[2]) else float(final[2]),
                 **({"final_l_waypoint_last100": float(np.mean(self.recent_waypoint))} if self.recent_waypoint else {}),
+                **({"final_l_ground_last100": float(np.mean(self.recent_ground))} if self.recent_ground else {}),
                 "frames_total": int(len(d.index.episode)), "frames_train": int(len(d.train_frames)),
                 "episodes_total": int(len(d.heldout_episode)), "episodes_heldout": int(d.heldout_episode.sum()),
                 "trainable_params": int(sum(p.numel() for p in self.params)),
