@@ -318,7 +318,7 @@ PRESETS: dict[str, TrainConfig] = {
     "cloudedge_tail_ground": TrainConfig(name="cloudedge_tail_ground", stage="dualpath",
                                          model=dataclasses.replace(_CLOUDEDGE, edge_feature="map16",
                                                                    edge_tail_blocks=1, grounding_aux=True),
-                                         init_from="runs/train/single_path_ground", steps=2000,
+                                         init_from="checkpoints/candidates/single_path_ground", steps=2000,
                                          ema_decay=SHIPPED_EMA_DECAY, grounding_weight=GROUNDING_WEIGHT),
     "single_path_spatial": TrainConfig(name="single_path_spatial", stage="single",
                                        model=dataclasses.replace(_SINGLE, spatial_keypoints=_SPATIAL),

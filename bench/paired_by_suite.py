@@ -1,0 +1,91 @@
+"""Two sweeps of one method, paired episode by episode, per suite and d_max, with wrong-object closes.
+
+`cloudedge eval compare` gives the paired totals and McNemar's test per d_max; this splits the
+same pairing by suite as well, and counts per head the episodes whose first close was nearest
+another movable object (`grasp.first_close.nearest` ≠ `grasp.target`, evaluation/grasp.py).  Only
+episodes both stores hold count (the base may be a larger sweep, e.g. the full one).
+
+Usage: .venv/bin/python bench/paired_by_suite.py BASE_DIR OTHER_DIR [--method cloudedge] [--json]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from collections import defaultdict
+from math import comb
+from pathlib import Path
+from typing import Any
+
+KEY = ("suite", "task", "d_max", "seed", "episode")
+
+
+def load(d: Path, method: str) -> dict[tuple[Any, ...], dict[str, Any]]:
+    path = d / "results.jsonl"
+    if not path.is_file():
+        raise SystemExit(f"{d}: no results.jsonl")
+    out = {}
+    for line in path.read_text().splitlines():
+        r = json.loads(line)
+        if r.get("method") == method:
+            out[tuple(r[k] for k in KEY)] = r
+    if not out:
+        raise SystemExit(f"{d}: no {method} records")
+    return out
+
+
+def wrong_object(r: dict[str, Any]) -> bool:
+    g = r.get("grasp") or {}
+    first = g.get("first_close")
+    return bool(first) and first.get("nearest") != g.get("target")
+
+
+def exact_p(b: int, c: int) -> float:
+    """Two-sided exact McNemar (binomial) p of b against c discordant pairs."""
+    n = b + c
+    if n == 0:
+        return 1.0
+    tail = sum(comb(n, i) for i in range(min(b, c) + 1)) / 2 ** n
+    return min(1.0, 2 * tail)
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("base", type=Path, help="results dir of the base head")
+    ap.add_argument("other", type=Path, help="results dir of the other head")
+    ap.add_argument("--method", default="cloudedge", help="method of both stores (default cloudedge)")
+    ap.add_argument("--json", action="store_true", help="print one JSON object")
+    args = ap.parse_args(argv)
+    a, b = load(args.base, args.method), load(args.other, args.method)
+    keys = sorted(set(a) & set(b))
+    if not keys:
+        raise SystemExit("the two stores share no episode")
+    cells: dict[tuple[str, Any], dict[str, int]] = defaultdict(lambda: defaultdict(int))
+    for k in keys:
+        for cell in ((k[0], k[2]), (k[0], "all"), ("all", "all")):
+            c = cells[cell]
+            c["episodes"] += 1
+            c["base"] += a[k]["success"]
+            c["other"] += b[k]["success"]
+            c["base_wrong_object"] += wrong_object(a[k])
+            c["other_wrong_object"] += wrong_object(b[k])
+            c["only_base"] += a[k]["success"] and not b[k]["success"]
+            c["only_other"] += b[k]["success"] and not a[k]["success"]
+    rows = [{"suite": s, "d_max": d, **c, "exact_p": round(exact_p(c["only_base"], c["only_other"]), 4)}
+            for (s, d), c in sorted(cells.items(), key=lambda kv: (kv[0][0] == "all", kv[0][0], str(kv[0][1])))]
+    if args.json:
+        print(json.dumps({"base": str(args.base), "other": str(args.other), "method": args.method, "rows": rows}))
+        return 0
+    print(f"| suite | d_max | episodes | {args.base} | {args.other} | first close nearest another object "
+          f"(base / other) | only base / only other, exact p |")
+    print("|---|---|---|---|---|---|---|")
+    for r in rows:
+        print(f"| {r['suite']} | {r['d_max']} | {r['episodes']} | {r['base']} | {r['other']} | "
+              f"{r['base_wrong_object']} / {r['other_wrong_object']} | {r['only_base']} / {r['only_other']}, "
+              f"p {r['exact_p']:.3f} |")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
