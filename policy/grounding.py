@@ -98,7 +98,12 @@ def encode_scenes(scenes: GroundingScenesLike, variant: str, cameras: tuple[str,
     if missing:
         raise DemoDataError(f"grounding scenes: no images of camera(s) {missing}; rendered: {sorted(scenes.images)}")
     model = load_efficientnet_lite(variant)
-    tokens = np.concatenate([encode_images(model, scenes.images[c])[0] for c in cameras], axis=1)
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)  # as the feature cache encodes: the bits do not depend on the caller's threads
+    try:
+        tokens = np.concatenate([encode_images(model, scenes.images[c])[0] for c in cameras], axis=1)
+    finally:
+        torch.set_num_threads(threads)
     lang = SentenceEncoder().encode(list(scenes.instructions)).astype(np.float32)
     target = np.concatenate([to_table_units(scenes.pair_object_xy_m), to_table_units(scenes.pair_site_xy_m)], axis=1)
     return GroundingData(tokens=tokens.astype(np.float16), proprio=np.asarray(scenes.proprio, np.float32),
@@ -186,7 +191,7 @@ def grounding_eval(model: Any, data: GroundingData, pairs: np.ndarray | None = N
     obj_m, site_m = from_table_units(pred[:, :2]), from_table_units(pred[:, 2:])
     cand = data.candidates_xy_m[data.pair_scene[pairs]]  # (n, C, 2)
     dist = np.linalg.norm(cand - obj_m[:, None], axis=-1)
-    nearest = np.nanargmin(np.where(np.isnan(dist), np.inf, dist), axis=1) == data.pair_candidate[pairs]
+    nearest = np.argmin(np.where(np.isnan(dist), np.inf, dist), axis=1) == data.pair_candidate[pairs]  # NaN: padding
     target = data.target[pairs]
     err_obj = np.linalg.norm(obj_m - from_table_units(target[:, :2]), axis=1) * 100
     err_site = np.linalg.norm(site_m - from_table_units(target[:, 2:]), axis=1) * 100
