@@ -16,7 +16,6 @@ Usage: .venv/bin/python bench/grounding_readout.py --checkpoints checkpoints/sin
 from __future__ import annotations
 
 import argparse
-import copy
 import json
 import sys
 import time
@@ -55,9 +54,7 @@ def fit_readout(model: Any, data: Any, steps: int, seed: int) -> dict[str, Any]:
         loss.backward()
         opt.step()
         sched.step()
-    probe = copy.copy(model)  # the same backbone, this readout as its grounding output
-    probe.ground = lambda hh: head(hh.mean(1))
-    return grounding_eval(probe, data)
+    return grounding_eval(model, data, ground=lambda hh: head(hh.mean(1)))
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -69,8 +66,6 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--threads", type=int, default=1, help="torch threads")
     ap.add_argument("--json", action="store_true", help="print one JSON object")
     args = ap.parse_args(argv)
-    import dataclasses
-
     import torch
 
     from policy.checkpoint import load_checkpoint
@@ -84,11 +79,9 @@ def main(argv: list[str] | None = None) -> int:
         t0 = time.perf_counter()
         model, _ = load_checkpoint(Path(ckpt))
         model.eval()
-        cfg = dataclasses.replace(preset("single_path_ground"), grounding_scenes=args.scenes,
-                                  model=dataclasses.replace(preset("single_path_ground").model,
-                                                            image_trunk=model.cfg.image_trunk,
-                                                            backbone_cameras=model.cfg.backbone_cameras))
-        data = load_grounding_data(cfg, progress=not args.json)
+        data = load_grounding_data(model.cfg.image_trunk, tuple(model.cfg.backbone_cameras),
+                                   tuple(preset("single_path_ground").grounding_suites), args.scenes,
+                                   progress=not args.json)
         row: dict[str, Any] = {"checkpoint": ckpt, "readout": fit_readout(model, data, args.steps, args.seed)}
         if model.cfg.grounding_aux:
             row["own_head"] = grounding_eval(model, data)

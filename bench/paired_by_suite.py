@@ -14,40 +14,31 @@ import argparse
 import json
 import sys
 from collections import defaultdict
-from math import comb
 from pathlib import Path
 from typing import Any
 
-KEY = ("suite", "task", "d_max", "seed", "episode")
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 
 def load(d: Path, method: str) -> dict[tuple[Any, ...], dict[str, Any]]:
-    path = d / "results.jsonl"
+    """`method`'s records in store `d`, keyed by episode (evaluation.store's reader and key)."""
+    from evaluation.store import RESULTS_FILE, read_records, record_key
+
+    path = d / RESULTS_FILE
     if not path.is_file():
-        raise SystemExit(f"{d}: no results.jsonl")
-    out = {}
-    for line in path.read_text().splitlines():
-        r = json.loads(line)
-        if r.get("method") == method:
-            out[tuple(r[k] for k in KEY)] = r
+        raise SystemExit(f"{d}: no {RESULTS_FILE}")
+    out = {record_key(r): r for r in read_records(path) if r.get("method") == method}
     if not out:
         raise SystemExit(f"{d}: no {method} records")
     return out
 
 
 def wrong_object(r: dict[str, Any]) -> bool:
+    """The first close was nearest another movable object (whatever happened after; the grasp
+    table's "wrong_object" category, evaluation.grasp.classify, counts failed episodes only)."""
     g = r.get("grasp") or {}
     first = g.get("first_close")
     return bool(first) and first.get("nearest") != g.get("target")
-
-
-def exact_p(b: int, c: int) -> float:
-    """Two-sided exact McNemar (binomial) p of b against c discordant pairs."""
-    n = b + c
-    if n == 0:
-        return 1.0
-    tail = sum(comb(n, i) for i in range(min(b, c) + 1)) / 2 ** n
-    return min(1.0, 2 * tail)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -58,12 +49,15 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--json", action="store_true", help="print one JSON object")
     args = ap.parse_args(argv)
     a, b = load(args.base, args.method), load(args.other, args.method)
+    from evaluation.compare import mcnemar_exact_p
+
     keys = sorted(set(a) & set(b))
     if not keys:
         raise SystemExit("the two stores share no episode")
     cells: dict[tuple[str, Any], dict[str, int]] = defaultdict(lambda: defaultdict(int))
     for k in keys:
-        for cell in ((k[0], k[2]), (k[0], "all"), ("all", "all")):
+        suite, d_max = k[1], k[3]  # record_key: method, suite, task, d_max, seed, episode
+        for cell in ((suite, d_max), (suite, "all"), ("all", "all")):
             c = cells[cell]
             c["episodes"] += 1
             c["base"] += a[k]["success"]
@@ -72,7 +66,7 @@ def main(argv: list[str] | None = None) -> int:
             c["other_wrong_object"] += wrong_object(b[k])
             c["only_base"] += a[k]["success"] and not b[k]["success"]
             c["only_other"] += b[k]["success"] and not a[k]["success"]
-    rows = [{"suite": s, "d_max": d, **c, "exact_p": round(exact_p(c["only_base"], c["only_other"]), 4)}
+    rows = [{"suite": s, "d_max": d, **c, "exact_p": round(mcnemar_exact_p(c["only_base"], c["only_other"]), 4)}
             for (s, d), c in sorted(cells.items(), key=lambda kv: (kv[0][0] == "all", kv[0][0], str(kv[0][1])))]
     if args.json:
         print(json.dumps({"base": str(args.base), "other": str(args.other), "method": args.method, "rows": rows}))

@@ -14,7 +14,6 @@ from policy.config import CAMERAS, EDGE_FEATURES, GRIPPER_OUTPUTS
 from sim.errors import SimError
 
 if TYPE_CHECKING:
-    from policy.config import TrainConfig
     from policy.grounding import GroundingData
 
 logger = logging.getLogger(__name__)
@@ -180,28 +179,28 @@ def load_demo_arrays(args: argparse.Namespace):  # -> sim.demos.DemoArrays
     return demos
 
 
-def load_grounding_data(cfg: "TrainConfig", cache_root: Path | None = None, progress: bool = True
-                        ) -> "GroundingData":
-    """The grounding scenes of `cfg` (grounding_suites × grounding_scenes, its model's backbone trunk
-    and cameras): read from the cache, or rendered (sim.grounding_scenes), encoded and cached."""
+def load_grounding_data(variant: str, cameras: tuple[str, ...], suites: tuple[str, ...], scenes_per_group: int,
+                        cache_root: Path | None = None, progress: bool = True) -> "GroundingData":
+    """The grounding scenes of `suites` (`scenes_per_group` per scene group) as backbone trunk
+    `variant` sees them through `cameras`: read from the cache, or rendered (sim.grounding_scenes),
+    encoded and cached."""
     from tqdm import tqdm
 
     from policy.feature_cache import default_cache_root
     from policy.grounding import cache_path, encode_scenes, load_grounding, save_grounding
     from sim.grounding_scenes import GROUNDING_SEED_START, render_grounding_scenes, scene_groups
 
-    m = cfg.model
-    path = cache_path(cache_root or default_cache_root(), m.image_trunk, tuple(m.backbone_cameras),
-                      tuple(cfg.grounding_suites), cfg.grounding_scenes, GROUNDING_SEED_START)
+    path = cache_path(cache_root or default_cache_root(), variant, cameras, suites, scenes_per_group,
+                      GROUNDING_SEED_START)
     if path.is_file():
         logger.info("grounding scenes from %s", path)
         return load_grounding(path)
-    total = len(scene_groups(cfg.grounding_suites)) * cfg.grounding_scenes
+    total = len(scene_groups(suites)) * scenes_per_group
     with tqdm(total=total, desc="render grounding scenes", unit="scene", disable=not progress,
               dynamic_ncols=True) as bar:
-        scenes = render_grounding_scenes(cfg.grounding_suites, cfg.grounding_scenes, GROUNDING_SEED_START,
-                                         tuple(m.backbone_cameras), progress=bar.update)
-    data = encode_scenes(scenes, m.image_trunk, tuple(m.backbone_cameras))
+        scenes = render_grounding_scenes(suites, scenes_per_group, GROUNDING_SEED_START, cameras,
+                                         progress=bar.update)
+    data = encode_scenes(scenes, variant, cameras)
     save_grounding(path, data)
     logger.info("grounding scenes: %d scenes, %d pairs → %s", scenes.num_scenes, len(data.pair_scene), path)
     return data
@@ -299,7 +298,9 @@ def _train(args: argparse.Namespace) -> int:
                 # stage 2 starts from the stage-1 model trained in this same invocation, if any
                 stage1 = Path(cfg.init_from).name if cfg.init_from else ""
                 init = Path(args.init or (outs[stage1] if stage1 in outs else cfg.init_from))
-            grounding = (load_grounding_data(cfg, Path(args.cache_dir) if args.cache_dir else None,
+            grounding = (load_grounding_data(cfg.model.image_trunk, tuple(cfg.model.backbone_cameras),
+                                             tuple(cfg.grounding_suites), cfg.grounding_scenes,
+                                             Path(args.cache_dir) if args.cache_dir else None,
                                              progress=not args.no_progress)
                          if cfg.grounding_weight > 0 else None)
             trainer = Trainer(cfg, data, outs[cfg.name], init_from=init,

@@ -12,8 +12,10 @@ layouts), and that is where the policy takes the wrong object (docs/training.md,
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import json
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Protocol
@@ -61,11 +63,11 @@ class GroundingData:
     pair_candidate: np.ndarray  # (M,)
     heldout_pair: np.ndarray  # (M,) bool
 
-    @property
-    def train_pairs(self) -> np.ndarray:
+    @functools.cached_property
+    def train_pairs(self) -> np.ndarray:  # drawn from every training step: computed once
         return np.flatnonzero(~self.heldout_pair)
 
-    @property
+    @functools.cached_property
     def heldout_pairs(self) -> np.ndarray:
         return np.flatnonzero(self.heldout_pair)
 
@@ -161,10 +163,12 @@ def make_grounding_batch(data: GroundingData, pairs: np.ndarray) -> GroundingBat
                           target=torch.from_numpy(data.target[pairs]), pairs=pairs)
 
 
-def grounding_predict(model: Any, batch: GroundingBatch) -> torch.Tensor:
-    """(B, 4) the model's object and site xy in table units for the batch's scenes and instructions."""
+def grounding_predict(model: Any, batch: GroundingBatch,
+                      ground: Callable[[torch.Tensor], torch.Tensor] | None = None) -> torch.Tensor:
+    """(B, 4) object and site xy in table units for the batch's scenes and instructions: `ground`
+    (default the model's own `ground`) applied to the model's h."""
     h = model.encode(batch.tokens, batch.lang, model.normalize_proprio(batch.proprio))
-    return model.ground(h)
+    return (model.ground if ground is None else ground)(h)
 
 
 def grounding_loss(model: Any, batch: GroundingBatch) -> torch.Tensor:
@@ -174,10 +178,11 @@ def grounding_loss(model: Any, batch: GroundingBatch) -> torch.Tensor:
 
 @torch.no_grad()
 def grounding_eval(model: Any, data: GroundingData, pairs: np.ndarray | None = None,
-                   batch_size: int = 256) -> dict[str, Any]:
+                   batch_size: int = 256, ground: Callable[[torch.Tensor], torch.Tensor] | None = None
+                   ) -> dict[str, Any]:
     """On `pairs` (default: the held-out ones): the fraction whose predicted object xy is nearest
     the named object among the scene's movable objects, and the median object / site xy errors, cm;
-    also per task."""
+    also per task.  `ground`: read h with this instead of the model's own output (a probe)."""
     pairs = data.heldout_pairs if pairs is None else np.asarray(pairs)
     if len(pairs) == 0:
         raise ConfigError("grounding_eval: no pairs to score")
@@ -185,7 +190,7 @@ def grounding_eval(model: Any, data: GroundingData, pairs: np.ndarray | None = N
     model.eval()
     preds = []
     for i in range(0, len(pairs), batch_size):
-        preds.append(grounding_predict(model, make_grounding_batch(data, pairs[i:i + batch_size])).numpy())
+        preds.append(grounding_predict(model, make_grounding_batch(data, pairs[i:i + batch_size]), ground).numpy())
     model.train(was_training)
     pred = np.concatenate(preds)
     obj_m, site_m = from_table_units(pred[:, :2]), from_table_units(pred[:, 2:])
