@@ -27,6 +27,8 @@ from evaluation.store import RESULTS_FILE, ResultsStore
 
 logger = logging.getLogger(__name__)
 
+_POLL_S = 0.5  # the parent's wait for worker messages, between checks for a pending signal
+
 SUITES: tuple[str, ...] = ("spatial", "object", "goal", "long")  # the paper's four LIBERO suites
 
 
@@ -147,10 +149,17 @@ def run_sweep(cfg: SweepConfig, out_dir: Path, progress: bool = True,
                 on_record(rec)
 
         groups = _groups(todo, cfg.group_size)
-        if cfg.workers == 0:
-            _run_inline(groups, cfg, record)
-        else:
-            _run_workers(groups, cfg, record)
+        try:
+            if cfg.workers == 0:
+                _run_inline(groups, cfg, record)
+            else:
+                _run_workers(groups, cfg, record)
+        except KeyboardInterrupt:  # Ctrl-C, or SIGTERM through cloudedge.cli.terminate_as_interrupt
+            bar.close()
+            logger.warning("sweep: stopped after %d episodes this run; %s holds %d of the %d planned; "
+                           "run the same command again to resume", done, out_dir / RESULTS_FILE,
+                           skipped + done, len(all_jobs))
+            raise
         bar.close()
     wall = time.monotonic() - t0
     return {"planned": len(all_jobs), "skipped": skipped, "ran": done, "steps": steps,
@@ -254,6 +263,7 @@ class _Worker:
         self.proc.stdin.flush()
 
     def close(self) -> None:
+        """Ask an idle worker to quit; kill it if it does not within 30 s."""
         if self.proc.poll() is None:
             try:
                 self.send({"cmd": "quit"})
@@ -262,6 +272,30 @@ class _Worker:
             except (OSError, subprocess.TimeoutExpired):
                 self.proc.kill()
                 self.proc.wait()
+
+    def stop(self, timeout_s: float = 5.0) -> None:
+        """End a worker now, busy or not (the sweep was interrupted): its unfinished episodes are
+        not stored, so a resume runs them again."""
+        if self.proc.poll() is None:
+            self.proc.terminate()
+            try:
+                self.proc.wait(timeout=timeout_s)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait()
+        self._thread.join(timeout=timeout_s)  # every line it sent before it ended is in the inbox
+
+
+def _store_finished(inbox: "queue.Queue[tuple[int, dict[str, Any] | None]]",
+                    record: Callable[[dict[str, Any]], None]) -> None:
+    """Record the episodes the workers finished and sent before they were stopped."""
+    while True:
+        try:
+            _, msg = inbox.get_nowait()
+        except queue.Empty:
+            return
+        if msg is not None and msg.get("type") == "result":
+            record(msg["record"])
 
 
 def _run_workers(groups: list[tuple[MethodSpec, list[EpisodeJob]]], cfg: SweepConfig,
@@ -282,9 +316,15 @@ def _run_workers(groups: list[tuple[MethodSpec, list[EpisodeJob]]], cfg: SweepCo
         else:
             w.busy = False
 
+    interrupted = False
     try:
         while alive:
-            idx, msg = inbox.get()
+            try:
+                # timed, so a signal the kernel delivered to a reader thread still reaches the main
+                # thread's handler within a poll (common.shutdown.wait_for_stop has the same reason)
+                idx, msg = inbox.get(timeout=_POLL_S)
+            except queue.Empty:
+                continue
             w = workers[idx]
             if msg is None:
                 alive -= 1
@@ -300,8 +340,16 @@ def _run_workers(groups: list[tuple[MethodSpec, list[EpisodeJob]]], cfg: SweepCo
                     w.close()
             elif kind == "error":
                 errors.append(f"worker {idx}: {msg.get('message')}")
+    except KeyboardInterrupt:
+        interrupted = True
+        raise
     finally:
-        for w in workers:
-            w.close()
+        if interrupted:
+            for w in workers:
+                w.stop()
+            _store_finished(inbox, record)
+        else:
+            for w in workers:
+                w.close()
     if errors:
         raise WorkerError("; ".join(errors))

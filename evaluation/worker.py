@@ -6,6 +6,7 @@ stdout → {"type": "ready"} once, {"type": "result", "record": {...}} per finis
          {"type": "idle"} after each run, {"type": "error", "message": str} on a failed run.
 The protocol owns the original stdout; anything else the process prints goes to stderr.  Each
 worker owns its environments (EGL contexts live in the thread that made them) and loaded models.
+It ignores SIGINT (its parent stops it with SIGTERM) and exits by itself when its parent is gone.
 """
 
 from __future__ import annotations
@@ -13,7 +14,10 @@ from __future__ import annotations
 import json
 import logging
 import os
+import signal
 import sys
+import threading
+import time
 from typing import Any, TextIO
 
 logger = logging.getLogger(__name__)
@@ -27,8 +31,24 @@ def _protocol_stream() -> TextIO:
     return os.fdopen(fd, "w", buffering=1)
 
 
+def _exit_when_orphaned(poll_s: float = 1.0) -> None:
+    """End this process once its parent is gone (killed, so it could not stop us): a busy worker
+    would otherwise run its group of episodes to the end for nobody.  Polls from a daemon thread."""
+    parent = os.getppid()
+
+    def watch() -> None:
+        while os.getppid() == parent:
+            time.sleep(poll_s)
+        os._exit(1)  # the results it would send have no reader; nothing of ours to flush
+
+    threading.Thread(target=watch, name="orphan-watch", daemon=True).start()
+
+
 def main() -> int:
     os.environ.setdefault("MUJOCO_GL", "egl")
+    # Ctrl-C reaches the whole process group; the parent sweep decides, and stops us with SIGTERM
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    _exit_when_orphaned()
     out = _protocol_stream()
     logging.basicConfig(level=os.environ.get("CLOUDEDGE_EVAL_LOG", "WARNING"), stream=sys.stderr,
                         format="%(asctime)s worker %(process)d %(levelname)s %(name)s: %(message)s")
