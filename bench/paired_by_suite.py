@@ -33,14 +33,6 @@ def load(d: Path, method: str) -> dict[tuple[Any, ...], dict[str, Any]]:
     return out
 
 
-def wrong_object(r: dict[str, Any]) -> bool:
-    """The first close was nearest another movable object (whatever happened after; the grasp
-    table's "wrong_object" category, evaluation.grasp.classify, counts failed episodes only)."""
-    g = r.get("grasp") or {}
-    first = g.get("first_close")
-    return bool(first) and first.get("nearest") != g.get("target")
-
-
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("base", type=Path, help="results dir of the base head")
@@ -50,6 +42,7 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     a, b = load(args.base, args.method), load(args.other, args.method)
     from evaluation.compare import mcnemar_exact_p
+    from evaluation.grasp import first_close_wrong
 
     keys = sorted(set(a) & set(b))
     if not keys:
@@ -62,8 +55,8 @@ def main(argv: list[str] | None = None) -> int:
             c["episodes"] += 1
             c["base"] += a[k]["success"]
             c["other"] += b[k]["success"]
-            c["base_wrong_object"] += wrong_object(a[k])
-            c["other_wrong_object"] += wrong_object(b[k])
+            c["base_wrong_object"] += first_close_wrong(a[k].get("grasp"))
+            c["other_wrong_object"] += first_close_wrong(b[k].get("grasp"))
             c["only_base"] += a[k]["success"] and not b[k]["success"]
             c["only_other"] += b[k]["success"] and not a[k]["success"]
     rows = [{"suite": s, "d_max": d, **c, "exact_p": round(mcnemar_exact_p(c["only_base"], c["only_other"]), 4)}

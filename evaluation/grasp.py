@@ -127,6 +127,14 @@ class GraspMonitor:
         return s
 
 
+def first_close_wrong(grasp: dict[str, Any] | None) -> bool:
+    """The episode's first gripper close was nearest another movable object than its target,
+    whatever happened after.  `classify` calls a *failed*, never-lifted such episode
+    "wrong_object"; comparisons that pair every episode count them all with this."""
+    first = (grasp or {}).get("first_close")
+    return bool(first) and first["nearest"] != grasp["target"]  # type: ignore[index]
+
+
 def classify(success: bool, grasp: dict[str, Any]) -> str:
     """One of CATEGORIES for an episode record's `success` and `grasp` summary."""
     if success:
@@ -137,7 +145,7 @@ def classify(success: bool, grasp: dict[str, Any]) -> str:
     first = grasp["first_close"]
     if first is None:
         return "no_close"
-    if first["nearest"] != grasp["target"]:
+    if first_close_wrong(grasp):
         return "wrong_object"
     if first["target_xy_m"] > NEAR_M:
         return "missed"

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from evaluation.grasp import CATEGORIES, LIFTED_M, NEAR_M, GraspMonitor, classify
+from evaluation.grasp import CATEGORIES, LIFTED_M, NEAR_M, GraspMonitor, classify, first_close_wrong
 from evaluation.methods import MethodSpec
 from evaluation.rollout import CameraEnv, EnvPool, EpisodeJob, PolicyRunner, run_episodes
 from sim.expert import ScriptedExpert
@@ -69,6 +69,15 @@ def test_classify_covers_every_category() -> None:
     old = _g(near, LIFTED_M)
     del old["opens_after_lift"]
     assert classify(False, old) == "lifted"  # a record from before the open count
+
+
+def test_first_close_wrong_counts_every_episode_classify_counts_failures() -> None:
+    near = {"step": 5, "ee_m": [0, 0, 0], "target_xy_m": NEAR_M / 2, "nearest": "cube_a"}
+    wrong = dict(near, nearest="cube_b")
+    assert [first_close_wrong(g) for g in (_g(), _g(near), _g(wrong), None)] == [False, False, True, False]
+    # a wrong first close the policy recovered from: still a wrong close, but not a failure category
+    assert first_close_wrong(_g(wrong, 0.2)) and classify(True, _g(wrong, 0.2)) == "success"
+    assert classify(False, _g(wrong, LIFTED_M)) == "lifted"
 
 
 def test_the_approach_stops_at_the_first_close() -> None:
