@@ -13,6 +13,8 @@ from typing import TYPE_CHECKING
 from policy.config import CAMERAS, EDGE_FEATURES, GRIPPER_OUTPUTS
 from sim.errors import SimError
 
+GROUNDING_SUITE_CHOICES = ("spatial", "object", "goal", "long", "pilot")  # sim.tasks.SUITES (tested)
+
 if TYPE_CHECKING:
     from policy.grounding import GroundingData
 
@@ -22,7 +24,6 @@ PRESET_NAMES = ("single_path", "cloudedge", "ablate_no_vision", "ablate_large_en
                 "ablate_fresh_only", "ablate_stale_only", "ablate_both", "cloudedge_edge_proprio",
                 "single_path_spatial", "cloudedge_spatial", "cloudedge_tail", "single_path_ground",
                 "cloudedge_tail_ground")
-GROUNDING_SUITE_CHOICES = ("spatial", "object", "goal", "pilot")  # suites with single-goal tasks
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -62,7 +63,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                    help="reset layouts rendered per scene group for the grounding auxiliary (default 1500; "
                         "cached under <cache-dir>/grounding)")
     p.add_argument("--grounding-suites", default=None, metavar="SUITES",
-                   help=f"comma-separated suites whose single-goal tasks label the grounding scenes, from "
+                   help=f"comma-separated suites whose tasks label the grounding scenes (each with its first goal's "
+                        f"object and site), from "
                         f"{','.join(GROUNDING_SUITE_CHOICES)} (default spatial,object,goal)")
     p.add_argument("--ema-decay", type=float, default=None, metavar="D",
                    help="keep an exponential moving average of the trainable weights, decay D per step (e.g. "

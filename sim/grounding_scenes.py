@@ -7,8 +7,11 @@ finds the named object in 35 % of new scenes (chance 25 %), against 95 % with 10
 (`bench/grounding_probe.py`).  A reset costs one render, no expert, so this module renders
 `scenes_per_group` reset layouts of every *scene group* (tasks that share objects and a layout
 sampler, hence the same layout for a seed) and labels each with, per task of the group, the
-world xy of its goal's object and of the goal's site (`sim.tasks.goal_site`).  Only tasks with one
-goal are used: a multi-goal task's first object is not always the one the expert takes first.
+world xy of its first goal's object and of that goal's site (`sim.tasks.goal_site`).  A multi-goal
+task (the long suite) is labelled with its first goal too: the scripted expert takes the goals in
+order, so every demo starts with that object, and the grasp monitor's `target` is the same one.
+Its default suites leave the long suite out (the shipped grounding presets were trained without
+it); `--grounding-suites spatial,object,goal,long` adds it.
 
 Seeds start at GROUNDING_SEED_START, disjoint from the demo seeds (0, 1, ...) and the evaluation
 seeds (1 000 000 + 10 000 · eval seed + episode, `evaluation.delay.env_seed`).
@@ -27,7 +30,7 @@ from sim.tasks import Task, goal_site, suite_tasks
 
 GROUNDING_SEED_START = 3_000_000  # above every evaluation seed (evaluation.delay.env_seed)
 MAX_CANDIDATES = 4  # movable objects per scene kept as candidates (every suite has at most four)
-GROUNDING_SUITES = ("spatial", "object", "goal")  # long: multi-goal tasks only; pilot: one object
+GROUNDING_SUITES = ("spatial", "object", "goal")  # the presets' default; long and pilot may be added
 
 
 @dataclass(frozen=True)
@@ -52,13 +55,12 @@ class GroundingScenes:
 
 
 def scene_groups(suites: Sequence[str]) -> list[list[Task]]:
-    """Single-goal tasks of `suites`, grouped by scene (same objects and layout sampler, in
-    suite order); raises UnknownSuiteError for a bad suite name."""
+    """The tasks of `suites`, grouped by scene (same objects and layout sampler, in suite order);
+    raises UnknownSuiteError for a bad suite name."""
     groups: dict[tuple[int, tuple[str, ...]], list[Task]] = {}
     for suite in suites:
         for task in suite_tasks(suite):
-            if len(task.goals) == 1:
-                groups.setdefault((id(task.layout), tuple(o.name for o in task.objects)), []).append(task)
+            groups.setdefault((id(task.layout), tuple(o.name for o in task.objects)), []).append(task)
     return list(groups.values())
 
 
@@ -73,7 +75,7 @@ def render_grounding_scenes(suites: Sequence[str] = GROUNDING_SUITES, scenes_per
         raise SimError(f"scenes_per_group={scenes_per_group} must be >= 1")
     groups = scene_groups(suites)
     if not groups:
-        raise SimError(f"suites {list(suites)} hold no single-goal task to label")
+        raise SimError(f"suites {list(suites)} hold no task to label")
     images: dict[str, list[np.ndarray]] = {c: [] for c in cameras}
     proprio, seeds, cands = [], [], []
     task_ids: list[str] = []
@@ -97,7 +99,7 @@ def render_grounding_scenes(suites: Sequence[str] = GROUNDING_SUITES, scenes_per
                 xy[:len(names)] = [env.world.pos(n)[:2] for n in names]
                 cands.append(xy)
                 for k, task in enumerate(tasks):
-                    goal = task.goals[0]
+                    goal = task.goals[0]  # the first the expert (and every demo) takes
                     p_scene.append(s)
                     p_task.append(first + k)
                     p_obj.append(env.world.pos(goal.obj)[:2])

@@ -165,11 +165,15 @@ def test_grounding_config_is_validated(data, tmp_path, capsys) -> None:
         PolicyModel(ModelConfig()).ground(torch.zeros(1, 56, 128))
     from cloudedge.cli import build_parser
 
-    args = build_parser().parse_args(["train", "--config", "single_path_ground", "--grounding-suites", "object,long",
+    args = build_parser().parse_args(["train", "--config", "single_path_ground", "--grounding-suites", "object,lng",
                                       "--demos", str(tmp_path / "absent")])
     assert args.handler(args) == 2
     err = capsys.readouterr().err
-    assert "'long'" in err and "spatial, object, goal, pilot" in err
+    assert "'lng'" in err and "spatial, object, goal, long, pilot" in err
+    from policy.commands import GROUNDING_SUITE_CHOICES
+    from sim.tasks import SUITES
+
+    assert GROUNDING_SUITE_CHOICES == SUITES  # every suite's tasks can label scenes
     args = build_parser().parse_args(["train", "--config", "single_path", "--grounding-weight", "0",
                                       "--demos", str(Path(tmp_path) / "absent")])
     assert args.handler(args) == 2  # a valid override; it fails on the absent demos, not on the config
