@@ -5,6 +5,9 @@ from __future__ import annotations
 import logging
 import signal
 import threading
+from collections.abc import Iterator
+from contextlib import contextmanager
+from dataclasses import dataclass
 from typing import Any
 
 logger = logging.getLogger(__name__)
@@ -35,3 +38,41 @@ def wait_for_stop(stop: threading.Event, poll_s: float = 0.5) -> None:
     starts. A timed wait returns to the interpreter, which runs the pending handler."""
     while not stop.wait(poll_s):
         pass
+
+
+@dataclass
+class StopRequest:
+    """Set by `stop_requests`: the first SIGINT/SIGTERM's number, or None while none came."""
+
+    signum: int | None = None
+
+    @property
+    def requested(self) -> bool:
+        return self.signum is not None
+
+
+@contextmanager
+def stop_requests() -> Iterator[StopRequest]:
+    """Within the block, the first SIGINT/SIGTERM only sets the yielded request, so a loop can
+    stop at its next safe point (a training step's end) and save; a second one raises
+    KeyboardInterrupt at once.  The previous handlers come back after the block.  Outside the
+    main thread (where handlers cannot be installed) signals keep their handlers and the request
+    stays unset."""
+    request = StopRequest()
+    if threading.current_thread() is not threading.main_thread():
+        yield request
+        return
+
+    def handler(signum: int, _frame: Any) -> None:
+        if request.signum is not None:
+            raise KeyboardInterrupt
+        request.signum = signum
+        logger.warning("received %s: stopping at the next safe point (again to stop at once)",
+                       signal.Signals(signum).name)
+
+    previous = {sig: signal.signal(sig, handler) for sig in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        yield request
+    finally:
+        for sig, old in previous.items():
+            signal.signal(sig, old)

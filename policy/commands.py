@@ -215,7 +215,7 @@ def _train(args: argparse.Namespace) -> int:
     import torch
 
     from policy.config import preset
-    from policy.errors import PolicyError
+    from policy.errors import PolicyError, TrainingInterrupted
     from policy.offline_eval import offline_eval
     from policy.training import Trainer, prepare_data
 
@@ -321,6 +321,17 @@ def _train(args: argparse.Namespace) -> int:
     except (PolicyError, SimError) as exc:  # SimError: a demo file that does not parse
         print(f"cloudedge train: {exc}", file=sys.stderr)
         return 2
+    except TrainingInterrupted as stop:
+        import signal
+
+        again = f"cloudedge train --config {cfg.name} --out {stop.out_dir}" + (f" --init {init}" if init else "")
+        print(f"cloudedge train: {cfg.name} stopped by {signal.Signals(stop.signum).name} at step {stop.step} of "
+              f"{stop.steps}, its state saved; resume with `{again} --resume` and the same other flags",
+              file=sys.stderr)
+        later = [c.name for c in cfgs[cfgs.index(cfg) + 1:]]
+        if later:
+            print(f"cloudedge train: not started: {', '.join(later)}", file=sys.stderr)
+        return 128 + stop.signum
     if args.json:
         print(json.dumps(summaries, indent=1))
     return 0

@@ -29,3 +29,12 @@ class CheckpointMismatchError(CheckpointError):
 
 class DemoDataError(PolicyError):
     """Demonstration arrays are missing, empty or inconsistent."""
+
+
+class TrainingInterrupted(KeyboardInterrupt):
+    """Training stopped on SIGINT/SIGTERM at a step's end, its resumable state saved.  Not a
+    PolicyError: it unwinds like Ctrl-C through code that does not expect it."""
+
+    def __init__(self, out_dir: str, step: int, steps: int, signum: int) -> None:
+        super().__init__(f"{out_dir}: stopped at step {step} of {steps}, state saved")
+        self.out_dir, self.step, self.steps, self.signum = out_dir, step, steps, signum

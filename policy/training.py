@@ -22,11 +22,12 @@ from typing import Any
 import numpy as np
 import torch
 
+from common.shutdown import stop_requests
 from policy.backbone import TokenBackbone
 from policy.checkpoint import load_checkpoint, save_checkpoint
 from policy.config import ModelConfig, TrainConfig, to_dict, train_config_from_dict
 from policy.episodes import EpisodeIndex, holdout_episodes
-from policy.errors import CheckpointError, CheckpointMismatchError, ConfigError
+from policy.errors import CheckpointError, CheckpointMismatchError, ConfigError, TrainingInterrupted
 from policy.feature_cache import DemoArraysLike, FeatureCache, build_cache, fingerprint
 from policy.grounding import GroundingData, grounding_eval, grounding_loss, make_grounding_batch
 from policy.heads import WAYPOINT_SCALE_M
@@ -43,6 +44,7 @@ BACKBONE_FIELDS: tuple[str, ...] = ("chunk_len", "action_dim", "proprio_dim", "i
                                     "spatial_channels", "spatial_shift_px")
 STATE_TENSORS = "train_state.safetensors"
 STATE_JSON = "train_state.json"
+STATE_METADATA_KEY = "cloudedge_train_state"  # the train state's JSON, in STATE_TENSORS' metadata
 RAW_SUBDIR = "raw"  # with ema_decay > 0: the last step's weights, a checkpoint of their own
 
 
@@ -347,22 +349,35 @@ class Trainer:
         for i, extra in enumerate(self.extra_emas):
             tensors.update(extra.state_tensors(f"ema_extra{i}."))
         tensors["torch_rng"] = torch.get_rng_state()
+        state = json.dumps({"step": self.step, "elapsed_s": self.elapsed_s, "train": to_dict(self.cfg),
+                            "rng": self.rng.bit_generator.state, "recent": self.recent[-100:],
+                            "recent_waypoint": self.recent_waypoint[-100:],
+                            "recent_ground": self.recent_ground[-100:],
+                            "fingerprint": self.data.fingerprint, "init_from": self.init_from})
+        # the step, RNG and config go inside the tensors file as well, so that one atomic rename
+        # publishes the whole state: a crash between two files' renames cannot pair one step's
+        # weights with another step's counters.  train_state.json is the same text, for people.
         tmp = self.out_dir / (STATE_TENSORS + ".tmp")
-        save_file(tensors, str(tmp))
+        save_file(tensors, str(tmp), metadata={STATE_METADATA_KEY: state})
         tmp.replace(self.out_dir / STATE_TENSORS)
-        state = {"step": self.step, "elapsed_s": self.elapsed_s, "train": to_dict(self.cfg),
-                 "rng": self.rng.bit_generator.state, "recent": self.recent[-100:],
-                 "recent_waypoint": self.recent_waypoint[-100:], "recent_ground": self.recent_ground[-100:],
-                 "fingerprint": self.data.fingerprint, "init_from": self.init_from}
-        (self.out_dir / STATE_JSON).write_text(json.dumps(state))
+        tmp = self.out_dir / (STATE_JSON + ".tmp")
+        tmp.write_text(state)
+        tmp.replace(self.out_dir / STATE_JSON)
 
     def load_state(self) -> None:
+        from safetensors import safe_open
         from safetensors.torch import load_file
 
-        path = self.out_dir / STATE_JSON
+        path = self.out_dir / STATE_TENSORS
         if not path.is_file():
-            raise CheckpointError(f"--resume: no {STATE_JSON} in {self.out_dir}")
-        state = json.loads(path.read_text())
+            raise CheckpointError(f"--resume: no {STATE_TENSORS} in {self.out_dir}")
+        with safe_open(str(path), "pt") as f:
+            text = (f.metadata() or {}).get(STATE_METADATA_KEY)
+        if text is None:  # saved before the state went inside the tensors file
+            if not (self.out_dir / STATE_JSON).is_file():
+                raise CheckpointError(f"--resume: no {STATE_JSON} in {self.out_dir}")
+            text = (self.out_dir / STATE_JSON).read_text()
+        state = json.loads(text)
         stored = train_config_from_dict(state["train"])
         for f in dataclasses.fields(TrainConfig):
             if f.name == "steps":
@@ -372,7 +387,7 @@ class Trainer:
                                               f"this run {getattr(self.cfg, f.name)!r}")
         if state["fingerprint"] != self.data.fingerprint:
             raise CheckpointMismatchError("demos", "the resume state was trained on a different demo set")
-        tensors = load_file(str(self.out_dir / STATE_TENSORS))
+        tensors = load_file(str(path))
         self.model.load_state_dict({k[6:]: v for k, v in tensors.items() if k.startswith("model.")}, strict=True)
         for i, p in enumerate(self.params):
             if f"opt.{i}.exp_avg" in tensors:
@@ -440,8 +455,14 @@ class Trainer:
         bar = tqdm(total=self.cfg.steps, initial=self.step, desc=self.cfg.name, disable=not progress,
                    unit="step", dynamic_ncols=True)
         t_last = time.monotonic()
-        with open(log_path, "a") as log:
+        with open(log_path, "a") as log, stop_requests() as stop:
             while self.step < self.cfg.steps:
+                if stop.requested:  # SIGINT/SIGTERM: at a step's end, so the saved state is whole
+                    bar.close()
+                    self.save_state()
+                    logger.warning("%s: stopped at step %d of %d; resumable state saved in %s",
+                                   self.cfg.name, self.step, self.cfg.steps, self.out_dir)
+                    raise TrainingInterrupted(str(self.out_dir), self.step, self.cfg.steps, int(stop.signum))
                 loss, l_f, l_s = self.train_step()
                 now = time.monotonic()
                 self.elapsed_s += now - t_last

@@ -4,7 +4,9 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import os
 import shutil
+import signal
 from pathlib import Path
 
 import numpy as np
@@ -14,7 +16,7 @@ from safetensors.torch import load_file
 
 from policy.checkpoint import load_checkpoint
 from policy.config import ModelConfig, preset
-from policy.errors import CheckpointMismatchError, ConfigError, DemoDataError
+from policy.errors import CheckpointMismatchError, ConfigError, DemoDataError, TrainingInterrupted
 from policy.inference import CloudBackbone, load_cloud_backbone, load_edge_policy
 from policy.model import PolicyModel
 from policy.training import Trainer, make_batch, prepare_data
@@ -146,6 +148,65 @@ def test_train_two_steps_then_resume_equals_straight_run(data, tmp_path) -> None
     assert [r["step"] for r in log] == [1, 2, 3, 4]
     with pytest.raises(CheckpointMismatchError, match="lr"):
         Trainer(dataclasses.replace(cfg4, lr=0.5), data, tmp_path / "a").load_state()
+
+
+def _signal_after_step(trainer: Trainer, at_step: int, times: int = 1) -> None:
+    step = trainer.train_step
+
+    def step_then_signal():
+        out = step()
+        if trainer.step == at_step:
+            for _ in range(times):
+                os.kill(os.getpid(), signal.SIGINT)
+        return out
+
+    trainer.train_step = step_then_signal  # type: ignore[method-assign]
+
+
+def test_a_signal_stops_training_at_a_step_end_and_the_state_resumes_to_the_straight_run(data, tmp_path) -> None:
+    cfg = dataclasses.replace(preset("single_path"), steps=4, **STEPS)
+    stopped = Trainer(cfg, data, tmp_path / "a")
+    _signal_after_step(stopped, 2)
+    with pytest.raises(TrainingInterrupted) as info:
+        stopped.run(progress=False)
+    assert (info.value.step, info.value.steps, info.value.signum) == (2, 4, signal.SIGINT)
+    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler  # the handlers are put back
+    assert not (tmp_path / "a/model.safetensors").exists()  # no checkpoint of an unfinished run
+    resumed = Trainer(cfg, data, tmp_path / "a")
+    resumed.load_state()
+    assert resumed.step == 2
+    resumed.run(progress=False)
+    Trainer(cfg, data, tmp_path / "b").run(progress=False)
+    a, b = load_file(str(tmp_path / "a/model.safetensors")), load_file(str(tmp_path / "b/model.safetensors"))
+    for k in a:
+        torch.testing.assert_close(a[k], b[k], atol=0, rtol=0, msg=k)
+    # a second signal does not wait for the step's end
+    again = Trainer(cfg, data, tmp_path / "c")
+    _signal_after_step(again, 1, times=2)
+    with pytest.raises(KeyboardInterrupt) as info2:
+        again.run(progress=False)
+    assert type(info2.value) is KeyboardInterrupt
+
+
+def test_the_resume_state_is_one_file_so_a_torn_save_cannot_mix_steps(data, tmp_path) -> None:
+    from safetensors.torch import save_file
+
+    from policy.training import STATE_JSON, STATE_TENSORS
+
+    cfg = dataclasses.replace(preset("single_path"), steps=2, **STEPS)
+    Trainer(cfg, data, tmp_path).run(progress=False)
+    state = json.loads((tmp_path / STATE_JSON).read_text())
+    # a crash after the tensors' rename and before the JSON's leaves an older JSON beside them
+    (tmp_path / STATE_JSON).write_text(json.dumps({**state, "step": 1}))
+    t = Trainer(dataclasses.replace(cfg, steps=4), data, tmp_path)
+    t.load_state()
+    assert t.step == 2  # the tensors file's own copy of the state wins
+    # a state saved before the copy existed (no metadata) still resumes from its JSON
+    save_file(load_file(str(tmp_path / STATE_TENSORS)), str(tmp_path / STATE_TENSORS))
+    (tmp_path / STATE_JSON).write_text(json.dumps(state))
+    t = Trainer(dataclasses.replace(cfg, steps=4), data, tmp_path)
+    t.load_state()
+    assert t.step == 2
 
 
 def test_stage2_dual_path_round_trip_gives_identical_actions(data, stage1, tmp_path, synthetic_demos) -> None:
