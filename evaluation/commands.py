@@ -39,7 +39,8 @@ def _register_sweep(sub: argparse._SubParsersAction) -> None:
         "sweep", help="closed-loop success under uniform observation delay (Table 1, Fig. 3-4, Table 2a)",
         description="At each query step the cloud feature comes from the frame k steps old, k ~ U{1..d_max} "
                     "(d_max=0: synchronous). Runs in-process simulations on worker processes; results go to "
-                    "OUT/results.jsonl one episode at a time, and a re-run resumes (finished episodes are skipped). "
+                    "OUT/results.jsonl one episode at a time, and a re-run resumes (finished episodes are skipped; "
+                    "Ctrl-C or SIGTERM stops within seconds, exit 130/143, keeping every finished episode). "
                     "Presets: " + "; ".join(f"{k}: {v.description}" for k, v in PRESETS.items()))
     p.add_argument("--preset", default="full", help=f"named preset {sorted(PRESETS)} (default full)")
     p.add_argument("--quick", action="store_true", help="shorthand for --preset quick")

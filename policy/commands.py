@@ -38,7 +38,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                    help="output checkpoint dir for one config; with several, their parent "
                         "(each in <out>/<config>; default runs/train/<config>)")
     p.add_argument("--init", default=None, help="stage 2: stage-1 checkpoint dir (default: the config's)")
-    p.add_argument("--resume", action="store_true", help="continue from the train state in --out")
+    p.add_argument("--resume", action="store_true",
+                   help="continue from the train state in --out (saved every ckpt_every steps, and at the end of "
+                        "the step under way on Ctrl-C/SIGTERM)")
     p.add_argument("--seed", type=int, default=None, help="seed (default: the config's, 0)")
     p.add_argument("--steps", type=int, nargs="+", default=None,
                    help="override optimiser steps: one value, or one per --config")
