@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import math
 import statistics
-from collections.abc import Sequence
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -23,6 +23,7 @@ from evaluation.store import KEY_FIELDS, RESULTS_FILE, read_records, record_key
 EPISODE_FIELDS: tuple[str, ...] = tuple(f for f in KEY_FIELDS if f != "method")  # one episode, any head
 EpisodeKey = tuple[Any, ...]  # values of EPISODE_FIELDS
 _D_MAX = EPISODE_FIELDS.index("d_max")
+_SUITE = EPISODE_FIELDS.index("suite")
 
 
 @dataclass(frozen=True)
@@ -47,6 +48,9 @@ class GroupComparison:
     per_d_max: dict[int, tuple[int, ...]]  # successes per head at each d_max
     # paired groups only: (only_base, only_this, exact p) over each d_max's episodes
     paired_per_d_max: dict[int, tuple[int, int, float]] | None = None
+    per_suite: dict[str, tuple[int, ...]] | None = None  # successes per head in each suite (all d_max)
+    # paired groups only: (only_base, only_this, exact p) over each suite's episodes
+    paired_per_suite: dict[str, tuple[int, int, float]] | None = None
 
     @property
     def mean(self) -> float:
@@ -64,7 +68,11 @@ class GroupComparison:
                 "per_d_max": {str(d): list(v) for d, v in sorted(self.per_d_max.items())},
                 "paired_per_d_max": None if self.paired_per_d_max is None else {
                     str(d): {"only_base": a, "only_this": b, "p_value": pv}
-                    for d, (a, b, pv) in sorted(self.paired_per_d_max.items())}}
+                    for d, (a, b, pv) in sorted(self.paired_per_d_max.items())},
+                "per_suite": None if self.per_suite is None else {s: list(v) for s, v in self.per_suite.items()},
+                "paired_per_suite": None if self.paired_per_suite is None else {
+                    s: {"only_base": a, "only_this": b, "p_value": pv}
+                    for s, (a, b, pv) in self.paired_per_suite.items()}}
 
 
 def parse_group(text: str) -> Group:
@@ -149,30 +157,45 @@ def compare_groups(groups: Sequence[Group], method: str | None = None) -> list[G
     rows = []
     for group, heads in zip(groups, outcomes):
         per_d: dict[int, list[int]] = {}
+        per_s: dict[str, list[int]] = {}
         for k in keys:
-            d_max = k[_D_MAX]
-            per_d.setdefault(d_max, [0] * len(heads))
+            per_d.setdefault(k[_D_MAX], [0] * len(heads))
+            per_s.setdefault(k[_SUITE], [0] * len(heads))
             for i, head in enumerate(heads):
-                per_d[d_max][i] += head[k]
+                per_d[k[_D_MAX]][i] += head[k]
+                per_s[k[_SUITE]][i] += head[k]
         only_base = only_this = None
         z = p = None
         paired_d: dict[int, tuple[int, int, float]] | None = None
+        paired_s: dict[str, tuple[int, int, float]] | None = None
         if heads is not base and len(heads) == len(base):
-            # discordant episodes per d_max (head i against base head i); the overall test sums them
+            # discordant episodes per d_max and per suite (head i against base head i); the overall
+            # test sums them
             discordant = {d_max: [0, 0] for d_max in per_d}
+            discordant_s = {suite: [0, 0] for suite in per_s}
             for k in keys:
                 for b, h in zip(base, heads):
                     if b[k] != h[k]:
                         discordant[k[_D_MAX]][h[k]] += 1
+                        discordant_s[k[_SUITE]][h[k]] += 1
             paired_d = {d: (a, c, mcnemar_exact_p(a, c)) for d, (a, c) in sorted(discordant.items())}
+            paired_s = {s: (a, c, mcnemar_exact_p(a, c)) for s, (a, c) in discordant_s.items()}
             only_base = sum(a for a, _ in discordant.values())
             only_this = sum(c for _, c in discordant.values())
             n = only_base + only_this
             z = (only_this - only_base) / math.sqrt(n) if n else 0.0
             p = mcnemar_exact_p(only_base, only_this)
         rows.append(GroupComparison(group.name, len(keys), tuple(sum(h[k] for k in keys) for h in heads),
-                                    only_base, only_this, z, p, {d: tuple(v) for d, v in per_d.items()}, paired_d))
+                                    only_base, only_this, z, p, {d: tuple(v) for d, v in per_d.items()}, paired_d,
+                                    {s: tuple(per_s[s]) for s in _in_suite_order(per_s)}, paired_s))
     return rows
+
+
+def _in_suite_order(suites: Iterable[str]) -> list[str]:
+    """The suites as sim.tasks lists them (spatial, object, goal, long, pilot), any other after."""
+    from sim.tasks import SUITES
+
+    return sorted(suites, key=lambda s: (SUITES.index(s) if s in SUITES else len(SUITES), s))
 
 
 def format_comparison(rows: Sequence[GroupComparison]) -> str:
@@ -202,4 +225,19 @@ def format_comparison(rows: Sequence[GroupComparison]) -> str:
             cells = " | ".join(f"{a} / {c}, p {pv:.3f}" for a, c, pv in
                                (r.paired_per_d_max[d] for d in d_values))
             lines.append(f"| {r.name} | {cells} |")
+    suites = list(base.per_suite or {})
+    if len(suites) > 1:
+        lines += ["", "Per suite, every d_max (successes per head; paired with "
+                  f"{base.name}: only it / only this, exact p):", "",
+                  "| results | " + " | ".join(suites) + " |", "|" + "---|" * (1 + len(suites))]
+        for i, r in enumerate(rows):
+            assert r.per_suite is not None
+            cells = []
+            for s_name in suites:
+                cell = " / ".join(map(str, r.per_suite[s_name]))
+                if i and r.paired_per_suite:
+                    a, c, pv = r.paired_per_suite[s_name]
+                    cell += f" ({a} / {c}, p {pv:.3f})"
+                cells.append(cell)
+            lines.append(f"| {r.name} | {' | '.join(cells)} |")
     return "\n".join(lines)

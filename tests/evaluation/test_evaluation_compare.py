@@ -13,11 +13,12 @@ from evaluation.compare import compare_groups, format_comparison, mcnemar_exact_
 from evaluation.errors import EvalConfigError, ResultsStoreError
 
 
-def _write(d: Path, successes: list[bool], method: str = "cloudedge", d_max: int = 0, start: int = 0) -> Path:
+def _write(d: Path, successes: list[bool], method: str = "cloudedge", d_max: int = 0, start: int = 0,
+           suite: str = "goal") -> Path:
     d.mkdir(parents=True, exist_ok=True)
     with open(d / "results.jsonl", "a") as fh:
         for e, ok in enumerate(successes, start):
-            fh.write(json.dumps({"method": method, "suite": "goal", "task": "goal/t", "d_max": d_max,
+            fh.write(json.dumps({"method": method, "suite": suite, "task": f"{suite}/t", "d_max": d_max,
                                  "seed": 0, "episode": e, "success": ok}) + "\n")
     return d
 
@@ -97,6 +98,28 @@ def test_paired_counts_per_d_max_add_up_to_the_overall_pairing(tmp_path: Path) -
     table = format_comparison(rows)
     assert "per d_max" in table and "| 1 / 2, p 1.000 | 1 / 0, p 1.000 |" in table
     assert rows[1].to_dict()["paired_per_d_max"]["0"] == {"only_base": 1, "only_this": 2, "p_value": 1.0}
+
+
+def test_paired_counts_per_suite_add_up_and_list_in_suite_order(tmp_path: Path) -> None:
+    base = _write(tmp_path / "base", [True, False, False, True], suite="long")
+    _write(base, [True, True, False], suite="spatial")
+    _write(base, [False, False], suite="spatial", d_max=10, start=3)
+    other = _write(tmp_path / "other", [True, True, True, False], suite="long")  # only base 1, only other 2
+    _write(other, [False, True, True], suite="spatial")  # only base 1, only other 1
+    _write(other, [True, True], suite="spatial", d_max=10, start=3)  # only other 2
+    rows = compare_groups([parse_group(str(base)), parse_group(str(other))])
+    assert rows[0].paired_per_suite is None and rows[0].per_suite == {"spatial": (2,), "long": (2,)}
+    assert list(rows[1].per_suite) == ["spatial", "long"]  # sim.tasks' order, not the alphabet's
+    assert rows[1].per_suite == {"spatial": (4,), "long": (3,)}
+    assert rows[1].paired_per_suite == {"spatial": (1, 3, pytest.approx(mcnemar_exact_p(1, 3))),
+                                        "long": (1, 2, pytest.approx(mcnemar_exact_p(1, 2)))}
+    assert (rows[1].only_base, rows[1].only_this) == (2, 5)  # the suites' counts add up
+    table = format_comparison(rows)
+    assert "| results | spatial | long |" in table and "| 4 (1 / 3, p 0.625) | 3 (1 / 2, p 1.000) |" in table
+    assert rows[1].to_dict()["paired_per_suite"]["long"] == {"only_base": 1, "only_this": 2, "p_value": 1.0}
+    # one suite: no per-suite table
+    assert "Per suite" not in format_comparison(compare_groups([parse_group(str(_write(tmp_path / "a", [True]))),
+                                                                parse_group(str(_write(tmp_path / "b", [False])))]))
 
 
 def _write_sha(d: Path, successes: list[bool], sha: str, d_max: int = 0, file_sha: str | None = None) -> Path:
