@@ -345,6 +345,9 @@ def _run_workers(groups: list[tuple[MethodSpec, list[EpisodeJob]]], cfg: SweepCo
         raise
     finally:
         if interrupted:
+            for w in workers:  # all at once: each takes up to a few tenths of a second to go
+                if w.proc.poll() is None:
+                    w.proc.terminate()
             for w in workers:
                 w.stop()
             _store_finished(inbox, record)
