@@ -140,10 +140,7 @@ def test_train_two_steps_then_resume_equals_straight_run(data, tmp_path) -> None
     assert resumed.step == 2
     resumed.run(progress=False)
     Trainer(cfg4, data, tmp_path / "b").run(progress=False)
-    a, b = load_file(str(tmp_path / "a/model.safetensors")), load_file(str(tmp_path / "b/model.safetensors"))
-    assert a.keys() == b.keys()
-    for k in a:
-        torch.testing.assert_close(a[k], b[k], atol=0, rtol=0, msg=k)
+    _assert_same_weights(tmp_path / "a", tmp_path / "b", ("",))
     log = [json.loads(line) for line in (tmp_path / "a/train_log.jsonl").read_text().splitlines()]
     assert [r["step"] for r in log] == [1, 2, 3, 4]
     with pytest.raises(CheckpointMismatchError, match="lr"):
@@ -177,9 +174,7 @@ def test_a_signal_stops_training_at_a_step_end_and_the_state_resumes_to_the_stra
     assert resumed.step == 2
     resumed.run(progress=False)
     Trainer(cfg, data, tmp_path / "b").run(progress=False)
-    a, b = load_file(str(tmp_path / "a/model.safetensors")), load_file(str(tmp_path / "b/model.safetensors"))
-    for k in a:
-        torch.testing.assert_close(a[k], b[k], atol=0, rtol=0, msg=k)
+    _assert_same_weights(tmp_path / "a", tmp_path / "b", ("",))
     # a second signal does not wait for the step's end
     again = Trainer(cfg, data, tmp_path / "c")
     _signal_after_step(again, 1, times=2)
@@ -535,6 +530,7 @@ def _assert_same_weights(a: Path, b: Path, subdirs: tuple[str, ...]) -> None:
     for sub in subdirs:
         x = load_file(str(a / sub / "model.safetensors"))
         y = load_file(str(b / sub / "model.safetensors"))
+        assert x.keys() == y.keys(), sub
         for k in x:
             torch.testing.assert_close(x[k], y[k], atol=0, rtol=0, msg=f"{sub or 'ema'}:{k}")
 
