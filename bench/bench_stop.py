@@ -1,12 +1,13 @@
 """How long a long command takes to stop on a signal, and what it keeps.
 
-    .venv/bin/python bench/bench_stop.py [--what sweep,train] [--signal SIGTERM] [--rounds 3] [--json]
+    .venv/bin/python bench/bench_stop.py [--what sweep,train,vlash] [--signal SIGTERM] [--rounds 3] [--json]
 
 `sweep`: `cloudedge eval sweep` of checkpoints/cloudedge on the pilot suite (2 workers, episodes of
 up to 400 steps); once its first episode is stored, the signal goes to the sweep (SIGINT: to its
 whole process group, as Ctrl-C in a terminal would).  `train`: `cloudedge train --config single_path`
 on one demo per task of data/demos (its feature cache built on the first round); once three log
-lines are written, the signal goes to it.  Reported per round: seconds from the signal to the exit,
+lines are written, the signal goes to it.  `vlash`: `cloudedge eval train-vlash` from
+checkpoints/single_path on the same demos, stopped the same way.  Reported per round: seconds from the signal to the exit,
 the exit code, and what was kept (episodes stored; the step the resumable state holds).
 """
 
@@ -79,18 +80,37 @@ def train_round(tmp: Path, sig: signal.Signals) -> dict[str, Any]:
             "state_step": saved}
 
 
+def vlash_round(tmp: Path, sig: signal.Signals) -> dict[str, Any]:
+    from safetensors import safe_open
+
+    out = tmp / "vlash"
+    cmd = [*CLI, "eval", "train-vlash", "--demos", "data/demos", "--max-episodes-per-task", "1", "--steps", "400",
+           "--threads", "1", "--out", str(out), "--no-progress"]
+    proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                            start_new_session=True)
+    _wait_for(lambda: _lines(out / "train_log.jsonl") >= 3, proc, 600)
+    logged = json.loads((out / "train_log.jsonl").read_text().splitlines()[-1])["step"]
+    wall, code = _stop(proc, sig)
+    state, saved = out / "vlash_state.safetensors", None
+    if state.is_file():
+        with safe_open(str(state), "pt") as f:
+            saved = json.loads(f.metadata()["cloudedge_vlash_state"])["step"]
+    return {"what": "vlash", "exit_s": round(wall, 2), "code": code, "last_logged_step": logged,
+            "state_step": saved}
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--what", default="sweep,train", help="comma-separated: sweep, train (default both)")
+    ap.add_argument("--what", default="sweep,train", help="comma-separated: sweep, train, vlash (default sweep,train)")
     ap.add_argument("--signal", default="SIGTERM", choices=["SIGTERM", "SIGINT"])
     ap.add_argument("--rounds", type=int, default=3)
     ap.add_argument("--json", action="store_true", help="print one JSON object")
     args = ap.parse_args(argv)
-    runs = {"sweep": sweep_round, "train": train_round}
+    runs = {"sweep": sweep_round, "train": train_round, "vlash": vlash_round}
     what = [w.strip() for w in args.what.split(",") if w.strip()]
     bad = [w for w in what if w not in runs]
     if bad or not what:
-        ap.error(f"--what {args.what!r}: unknown {bad}; valid: sweep, train")
+        ap.error(f"--what {args.what!r}: unknown {bad}; valid: {', '.join(runs)}")
     sig = signal.Signals[args.signal]
     rows = []
     for w in what:

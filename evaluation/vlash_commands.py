@@ -11,7 +11,9 @@ from pathlib import Path
 def register_train_vlash(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("train-vlash", help="fine-tune the single-path checkpoint with image/state offsets (VLASH-like)",
                        description="Image from t-d (d ~ U{0..max_offset}), proprio and action targets from t; every "
-                                   "parameter of the single-path checkpoint is fine-tuned (evaluation/vlash.py).")
+                                   "parameter of the single-path checkpoint is fine-tuned (evaluation/vlash.py). "
+                                   "Ctrl-C or SIGTERM stops at the end of the step under way and saves a resumable "
+                                   "state (exit 130 / 143); a second signal stops at once.")
     p.add_argument("--init", default="checkpoints/single_path", help="single-path checkpoint dir")
     p.add_argument("--demos", default="data/demos", help="demo dir (the one the init checkpoint was trained on)")
     p.add_argument("--max-episodes-per-task", type=int, default=None,
@@ -24,6 +26,9 @@ def register_train_vlash(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--seed", type=int, default=0, help="seed (default 0)")
     p.add_argument("--threads", type=int, default=2, help="torch CPU threads (default 2)")
     p.add_argument("--cache-dir", default=None, help="policy feature cache root")
+    p.add_argument("--resume", action="store_true",
+                   help="continue from the state in --out (saved every 250 steps, on Ctrl-C/SIGTERM and at the "
+                        "end; the same flags, --steps may be larger)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.add_argument("--json", action="store_true", help="print the checkpoint summary as JSON")
     p.set_defaults(handler=_train_vlash)
@@ -34,7 +39,7 @@ def _train_vlash(args: argparse.Namespace) -> int:
 
     from evaluation.errors import EvaluationError
     from evaluation.vlash import VlashConfig, train_vlash
-    from policy.errors import PolicyError
+    from policy.errors import PolicyError, TrainingInterrupted
     from sim.errors import SimError
 
     torch.set_num_threads(args.threads)
@@ -50,10 +55,17 @@ def _train_vlash(args: argparse.Namespace) -> int:
         demos = load_demos(args.demos, max_episodes_per_task=n or None)
         meta = train_vlash(Path(args.init), demos, Path(args.out), cfg,
                            Path(args.cache_dir) if args.cache_dir else None, progress=not args.no_progress,
-                           demos_path=f"{args.demos} (max {n or 'all'} episodes/task)")
+                           demos_path=f"{args.demos} (max {n or 'all'} episodes/task)", resume=args.resume)
     except (EvaluationError, PolicyError, SimError, OSError) as exc:
         print(f"cloudedge eval train-vlash: {exc}", file=sys.stderr)
         return 2
+    except TrainingInterrupted as stop:
+        import signal
+
+        print(f"cloudedge eval train-vlash: stopped by {signal.Signals(stop.signum).name} at step {stop.step} of "
+              f"{stop.steps}, its state saved in {stop.out_dir}; resume with the same command and --resume",
+              file=sys.stderr)
+        return 128 + stop.signum
     if args.json:
         print(json.dumps(meta, indent=1))
     else:

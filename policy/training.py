@@ -33,6 +33,7 @@ from policy.grounding import GroundingData, grounding_eval, grounding_loss, make
 from policy.heads import WAYPOINT_SCALE_M
 from policy.lora import apply_lora, freeze_all_but_lora
 from policy.model import STAT_BUFFERS, PolicyModel
+from policy.state_file import read_state_json, write_state_file
 from policy.weight_average import WeightAverage
 
 logger = logging.getLogger(__name__)
@@ -335,8 +336,6 @@ class Trainer:
 
     # -- resumable state -------------------------------------------------------------------------
     def save_state(self) -> None:
-        from safetensors.torch import save_file
-
         self.out_dir.mkdir(parents=True, exist_ok=True)
         tensors = {f"model.{k}": v.detach().contiguous().clone() for k, v in self.model.state_dict().items()}
         for i, p in enumerate(self.params):
@@ -354,25 +353,20 @@ class Trainer:
                             "recent_waypoint": self.recent_waypoint[-100:],
                             "recent_ground": self.recent_ground[-100:],
                             "fingerprint": self.data.fingerprint, "init_from": self.init_from})
-        # the step, RNG and config go inside the tensors file as well, so that one atomic rename
-        # publishes the whole state: a crash between two files' renames cannot pair one step's
-        # weights with another step's counters.  train_state.json is the same text, for people.
-        tmp = self.out_dir / (STATE_TENSORS + ".tmp")
-        save_file(tensors, str(tmp), metadata={STATE_METADATA_KEY: state})
-        tmp.replace(self.out_dir / STATE_TENSORS)
+        # the step, RNG and config go inside the tensors file (policy/state_file.py); train_state.json
+        # is the same text, for people.
+        write_state_file(self.out_dir / STATE_TENSORS, tensors, state, STATE_METADATA_KEY)
         tmp = self.out_dir / (STATE_JSON + ".tmp")
         tmp.write_text(state)
         tmp.replace(self.out_dir / STATE_JSON)
 
     def load_state(self) -> None:
-        from safetensors import safe_open
         from safetensors.torch import load_file
 
         path = self.out_dir / STATE_TENSORS
         if not path.is_file():
             raise CheckpointError(f"--resume: no {STATE_TENSORS} in {self.out_dir}")
-        with safe_open(str(path), "pt") as f:
-            text = (f.metadata() or {}).get(STATE_METADATA_KEY)
+        text = read_state_json(path, STATE_METADATA_KEY)
         if text is None:  # saved before the state went inside the tensors file
             if not (self.out_dir / STATE_JSON).is_file():
                 raise CheckpointError(f"--resume: no {STATE_JSON} in {self.out_dir}")

@@ -47,3 +47,96 @@ def test_the_shipped_vlash_checkpoint_is_the_methods_default() -> None:
     assert model.cfg.head == "single"
     config = json.loads((root / spec.checkpoint / "config.json").read_text())
     assert config["train"]["name"] == "vlash"
+
+
+def _vlash_weights(path) -> dict:
+    from safetensors.torch import load_file
+
+    return load_file(str(path / "model.safetensors"))
+
+
+def _same_weights(a, b) -> None:
+    import torch
+
+    wa, wb = _vlash_weights(a), _vlash_weights(b)
+    assert wa.keys() == wb.keys()
+    for k in wa:
+        assert torch.equal(wa[k], wb[k]), k
+
+
+def _steps_logged(path) -> list[int]:
+    import json
+
+    return [json.loads(line)["step"] for line in (path / "train_log.jsonl").read_text().splitlines()]
+
+
+def test_a_signal_stops_vlash_at_a_step_end_and_the_resumed_run_equals_a_straight_one(tiny_checkpoints,
+                                                                                      tmp_path) -> None:
+    import os
+    import signal
+
+    import pytest
+
+    from eval_synthetic import make_demos
+    from evaluation.errors import EvalConfigError
+    from evaluation.vlash import STATE_TENSORS, VlashTrainer
+    from policy.errors import TrainingInterrupted
+
+    demos, cache = make_demos(), tiny_checkpoints["root"] / "cache"
+    cfg = VlashConfig(steps=4, batch_size=4, log_every=1)
+    init = tiny_checkpoints["single_path"]
+    stopped = VlashTrainer(init, demos, tmp_path / "a", cfg, cache, progress=False)
+    step = stopped.train_step
+
+    def step_then_signal() -> float:
+        out = step()
+        if stopped.step == 2:
+            os.kill(os.getpid(), signal.SIGINT)
+        return out
+
+    stopped.train_step = step_then_signal  # type: ignore[method-assign]
+    with pytest.raises(TrainingInterrupted) as info:
+        stopped.run(progress=False)
+    assert (info.value.step, info.value.steps, info.value.signum) == (2, 4, signal.SIGINT)
+    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
+    assert (tmp_path / "a" / STATE_TENSORS).is_file() and not (tmp_path / "a/model.safetensors").exists()
+    train_vlash(init, demos, tmp_path / "a", cfg, cache, progress=False, resume=True)
+    train_vlash(init, demos, tmp_path / "b", cfg, cache, progress=False)
+    _same_weights(tmp_path / "a", tmp_path / "b")
+    assert _steps_logged(tmp_path / "a") == [1, 2, 3, 4]
+    # a state is only resumed by the run that made it
+    with pytest.raises(EvalConfigError, match="lr=0.5"):
+        VlashTrainer(init, demos, tmp_path / "a", VlashConfig(steps=4, batch_size=4, lr=0.5), cache,
+                     progress=False).load_state()
+    with pytest.raises(EvalConfigError, match="no vlash_state"):
+        VlashTrainer(init, demos, tmp_path / "c", cfg, cache, progress=False).load_state()
+
+
+def test_a_crashed_vlash_run_resumes_from_its_last_save_and_drops_the_lines_logged_after_it(tiny_checkpoints,
+                                                                                            tmp_path) -> None:
+    import pytest
+
+    from eval_synthetic import make_demos
+    from evaluation.vlash import VlashTrainer
+
+    demos, cache = make_demos(), tiny_checkpoints["root"] / "cache"
+    cfg = VlashConfig(steps=5, batch_size=4, log_every=1, ckpt_every=2)
+    init = tiny_checkpoints["single_path"]
+    crashed = VlashTrainer(init, demos, tmp_path / "a", cfg, cache, progress=False)
+    step = crashed.train_step
+
+    def step_or_crash() -> float:
+        if crashed.step == 3:
+            raise RuntimeError("power cut")
+        return step()
+
+    crashed.train_step = step_or_crash  # type: ignore[method-assign]
+    with pytest.raises(RuntimeError):
+        crashed.run(progress=False)
+    with open(tmp_path / "a/train_log.jsonl", "a") as log:
+        log.write('{"step": 4, "lo')  # torn by the crash
+    assert (tmp_path / "a/train_log.jsonl").read_text().count("\n") == 3
+    train_vlash(init, demos, tmp_path / "a", cfg, cache, progress=False, resume=True)  # from step 2
+    train_vlash(init, demos, tmp_path / "b", cfg, cache, progress=False)
+    _same_weights(tmp_path / "a", tmp_path / "b")
+    assert _steps_logged(tmp_path / "a") == [1, 2, 3, 4, 5]
