@@ -1,11 +1,14 @@
-"""Two sweeps of one method, paired episode by episode, per suite and d_max, with wrong-object closes.
+"""Two sweeps of one method, paired episode by episode, per suite and d_max (or task), with grasp detail.
 
-`cloudedge eval compare` gives the paired totals and McNemar's test per d_max; this splits the
-same pairing by suite as well, and counts per head the episodes whose first close was nearest
-another movable object (`grasp.first_close.nearest` ≠ `grasp.target`, evaluation/grasp.py).  Only
-episodes both stores hold count (the base may be a larger sweep, e.g. the full one).
+`cloudedge eval compare` gives the paired totals and McNemar's test per d_max and suite; this
+splits the same pairing by suite and d_max (`--by d_max`, the default) or by suite and task
+(`--by task`), and gives per head: the episodes whose first close was nearest another movable
+object (`grasp.first_close.nearest` ≠ `grasp.target`, evaluation/grasp.py), and over the episodes
+that closed, the median distance of the first close from the target and the median of the
+target's x offset from the hand there (target − hand, cm; world x points away from the robot's
+base).  Only episodes both stores hold count (the base may be a larger sweep, e.g. the full one).
 
-Usage: .venv/bin/python bench/paired_by_suite.py BASE_DIR OTHER_DIR [--method cloudedge] [--json]
+Usage: .venv/bin/python bench/paired_by_suite.py BASE_DIR OTHER_DIR [--method cloudedge] [--by d_max|task] [--json]
 """
 
 from __future__ import annotations
@@ -16,6 +19,8 @@ import sys
 from collections import defaultdict
 from pathlib import Path
 from typing import Any
+
+import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
@@ -38,6 +43,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("base", type=Path, help="results dir of the base head")
     ap.add_argument("other", type=Path, help="results dir of the other head")
     ap.add_argument("--method", default="cloudedge", help="method of both stores (default cloudedge)")
+    ap.add_argument("--by", choices=("d_max", "task"), default="d_max",
+                    help="split each suite by d_max (default) or by task")
     ap.add_argument("--json", action="store_true", help="print one JSON object")
     args = ap.parse_args(argv)
     a, b = load(args.base, args.method), load(args.other, args.method)
@@ -48,9 +55,11 @@ def main(argv: list[str] | None = None) -> int:
     if not keys:
         raise SystemExit("the two stores share no episode")
     cells: dict[tuple[str, Any], dict[str, int]] = defaultdict(lambda: defaultdict(int))
+    closes: dict[tuple[str, Any], dict[str, list[tuple[float, float]]]] = defaultdict(lambda: defaultdict(list))
     for k in keys:
-        suite, d_max = k[1], k[3]  # record_key: method, suite, task, d_max, seed, episode
-        for cell in ((suite, d_max), (suite, "all"), ("all", "all")):
+        # record_key: method, suite, task, d_max, seed, episode
+        suite, split = k[1], (k[2].split("/", 1)[-1] if args.by == "task" else k[3])
+        for cell in ((suite, split), (suite, "all"), ("all", "all")):
             c = cells[cell]
             c["episodes"] += 1
             c["base"] += a[k]["success"]
@@ -59,18 +68,35 @@ def main(argv: list[str] | None = None) -> int:
             c["other_wrong_object"] += first_close_wrong(b[k].get("grasp"))
             c["only_base"] += a[k]["success"] and not b[k]["success"]
             c["only_other"] += b[k]["success"] and not a[k]["success"]
-    rows = [{"suite": s, "d_max": d, **c, "exact_p": round(mcnemar_exact_p(c["only_base"], c["only_other"]), 4)}
-            for (s, d), c in sorted(cells.items(), key=lambda kv: (kv[0][0] == "all", kv[0][0], str(kv[0][1])))]
+            for side, rec in (("base", a[k]), ("other", b[k])):
+                first = (rec.get("grasp") or {}).get("first_close")
+                if first and "offset_xy_m" in first:
+                    closes[cell][side].append((first["target_xy_m"], first["offset_xy_m"][0]))
+    rows = []
+    for (s, d), c in sorted(cells.items(), key=lambda kv: (kv[0][0] == "all", kv[0][0], str(kv[0][1]))):
+        row = {"suite": s, args.by: d, **c, "exact_p": round(mcnemar_exact_p(c["only_base"], c["only_other"]), 4)}
+        for side in ("base", "other"):
+            got = np.array(closes[(s, d)][side]).reshape(-1, 2)
+            row[f"{side}_first_close_cm"] = round(100 * float(np.median(got[:, 0])), 1) if len(got) else None
+            row[f"{side}_first_close_dx_cm"] = round(100 * float(np.median(got[:, 1])), 1) if len(got) else None
+        rows.append(row)
     if args.json:
-        print(json.dumps({"base": str(args.base), "other": str(args.other), "method": args.method, "rows": rows}))
+        print(json.dumps({"base": str(args.base), "other": str(args.other), "method": args.method, "by": args.by,
+                          "rows": rows}))
         return 0
-    print(f"| suite | d_max | episodes | {args.base} | {args.other} | first close nearest another object "
-          f"(base / other) | only base / only other, exact p |")
-    print("|---|---|---|---|---|---|---|")
+
+    def cm(v: float | None) -> str:
+        return "–" if v is None else f"{v:.1f}"
+
+    print(f"| suite | {args.by} | episodes | {args.base} | {args.other} | first close nearest another object "
+          f"(base / other) | first close from the target, median cm (base / other) | target − hand x there, "
+          f"median cm (base / other) | only base / only other, exact p |")
+    print("|---|---|---|---|---|---|---|---|---|")
     for r in rows:
-        print(f"| {r['suite']} | {r['d_max']} | {r['episodes']} | {r['base']} | {r['other']} | "
-              f"{r['base_wrong_object']} / {r['other_wrong_object']} | {r['only_base']} / {r['only_other']}, "
-              f"p {r['exact_p']:.3f} |")
+        print(f"| {r['suite']} | {r[args.by]} | {r['episodes']} | {r['base']} | {r['other']} | "
+              f"{r['base_wrong_object']} / {r['other_wrong_object']} | {cm(r['base_first_close_cm'])} / "
+              f"{cm(r['other_first_close_cm'])} | {cm(r['base_first_close_dx_cm'])} / "
+              f"{cm(r['other_first_close_dx_cm'])} | {r['only_base']} / {r['only_other']}, p {r['exact_p']:.3f} |")
     return 0
 
 
