@@ -6,9 +6,12 @@ splits the same pairing by suite and d_max (`--by d_max`, the default) or by sui
 object (`grasp.first_close.nearest` ≠ `grasp.target`, evaluation/grasp.py), and over the episodes
 that closed, the median distance of the first close from the target and the median of the
 target's x offset from the hand there (target − hand, cm; world x points away from the robot's
-base).  Only episodes both stores hold count (the base may be a larger sweep, e.g. the full one).
+base).  `--categories` adds a second table: each head's episodes per outcome category of
+`evaluation.grasp.classify` (pick tasks; the labels of `grasp.CATEGORY_LABELS`).  Only episodes both
+stores hold count (the base may be a larger sweep, e.g. the full one).
 
-Usage: .venv/bin/python bench/paired_by_suite.py BASE_DIR OTHER_DIR [--method cloudedge] [--by d_max|task] [--json]
+Usage: .venv/bin/python bench/paired_by_suite.py BASE_DIR OTHER_DIR [--method cloudedge] [--by d_max|task]
+           [--categories] [--json]
 """
 
 from __future__ import annotations
@@ -45,11 +48,13 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--method", default="cloudedge", help="method of both stores (default cloudedge)")
     ap.add_argument("--by", choices=("d_max", "task"), default="d_max",
                     help="split each suite by d_max (default) or by task")
+    ap.add_argument("--categories", action="store_true",
+                    help="also count each head's episodes per grasp outcome category")
     ap.add_argument("--json", action="store_true", help="print one JSON object")
     args = ap.parse_args(argv)
     a, b = load(args.base, args.method), load(args.other, args.method)
     from evaluation.compare import mcnemar_exact_p
-    from evaluation.grasp import first_close_wrong
+    from evaluation.grasp import CATEGORIES, CATEGORY_LABELS, classify, first_close_wrong
 
     keys = sorted(set(a) & set(b))
     if not keys:
@@ -69,6 +74,8 @@ def main(argv: list[str] | None = None) -> int:
             c["only_base"] += a[k]["success"] and not b[k]["success"]
             c["only_other"] += b[k]["success"] and not a[k]["success"]
             for side, rec in (("base", a[k]), ("other", b[k])):
+                if rec.get("grasp") and rec["grasp"].get("goal") != "PushTo":  # a push closes in the air
+                    c[f"{side}_cat_{classify(rec['success'], rec['grasp'])}"] += 1
                 first = (rec.get("grasp") or {}).get("first_close")
                 if first and "offset_xy_m" in first:
                     closes[cell][side].append((first["target_xy_m"], first["offset_xy_m"][0]))
@@ -80,6 +87,9 @@ def main(argv: list[str] | None = None) -> int:
             row[f"{side}_first_close_cm"] = round(100 * float(np.median(got[:, 0])), 1) if len(got) else None
             row[f"{side}_first_close_dx_cm"] = round(100 * float(np.median(got[:, 1])), 1) if len(got) else None
         rows.append(row)
+    for row in rows:
+        for side in ("base", "other"):
+            row[f"{side}_categories"] = {cat: row.pop(f"{side}_cat_{cat}", 0) for cat in CATEGORIES}
     if args.json:
         print(json.dumps({"base": str(args.base), "other": str(args.other), "method": args.method, "by": args.by,
                           "rows": rows}))
@@ -97,6 +107,13 @@ def main(argv: list[str] | None = None) -> int:
               f"{r['base_wrong_object']} / {r['other_wrong_object']} | {cm(r['base_first_close_cm'])} / "
               f"{cm(r['other_first_close_cm'])} | {cm(r['base_first_close_dx_cm'])} / "
               f"{cm(r['other_first_close_dx_cm'])} | {r['only_base']} / {r['only_other']}, p {r['exact_p']:.3f} |")
+    if args.categories:
+        print(f"\nEpisodes per outcome (pick tasks), base / other\n\n| suite | {args.by} | "
+              + " | ".join(CATEGORY_LABELS[c] for c in CATEGORIES) + " |")
+        print("|---|---|" + "---|" * len(CATEGORIES))
+        for r in rows:
+            print(f"| {r['suite']} | {r[args.by]} | " + " | ".join(
+                f"{r['base_categories'][c]} / {r['other_categories'][c]}" for c in CATEGORIES) + " |")
     return 0
 
 
