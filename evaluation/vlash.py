@@ -94,16 +94,10 @@ class VlashTrainer:
     # -- resumable state -------------------------------------------------------------------------
     def save_state(self) -> None:
         """Write the state atomically: one file, its JSON in the tensors' metadata."""
-        import torch
-
-        from policy.state_file import write_state_file
+        from policy.state_file import pack_training_tensors, write_state_file
 
         self.out_dir.mkdir(parents=True, exist_ok=True)
-        tensors = {f"model.{k}": v.detach().contiguous().clone() for k, v in self.model.state_dict().items()}
-        for i, p in enumerate(self.params):
-            for k, v in self.opt.state.get(p, {}).items():
-                tensors[f"opt.{i}.{k}"] = torch.as_tensor(v).contiguous().clone()
-        tensors["torch_rng"] = torch.get_rng_state()
+        tensors = pack_training_tensors(self.model, self.params, self.opt)
         state = json.dumps({"step": self.step, "elapsed_s": self.elapsed_s, "vlash": dataclasses.asdict(self.cfg),
                             "rng": self.rng.bit_generator.state, "recent": self.recent[-100:],
                             "init_from": str(self.init_from), "fingerprint": self.data.fingerprint})
@@ -111,10 +105,9 @@ class VlashTrainer:
 
     def load_state(self) -> None:
         """Continue from `out_dir`'s state; it must be this run's (config but `steps`, init, demos)."""
-        import torch
         from safetensors.torch import load_file
 
-        from policy.state_file import read_state_json
+        from policy.state_file import read_state_json, unpack_training_tensors
 
         path = self.out_dir / STATE_TENSORS
         if not path.is_file():
@@ -133,12 +126,7 @@ class VlashTrainer:
         if state["fingerprint"] != self.data.fingerprint:
             raise EvalConfigError(f"--resume: {path} was trained on a different demo set")
         tensors = load_file(str(path))
-        self.model.load_state_dict({k[6:]: v for k, v in tensors.items() if k.startswith("model.")}, strict=True)
-        for i, p in enumerate(self.params):
-            st = {k.split(".", 2)[2]: v for k, v in tensors.items() if k.startswith(f"opt.{i}.")}
-            if st:
-                self.opt.state[p] = st
-        torch.set_rng_state(tensors["torch_rng"])
+        unpack_training_tensors(tensors, self.model, self.params, self.opt)
         self.rng.bit_generator.state = state["rng"]
         self.step = int(state["step"])
         self.elapsed_s = float(state["elapsed_s"])

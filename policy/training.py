@@ -33,7 +33,7 @@ from policy.grounding import GroundingData, grounding_eval, grounding_loss, make
 from policy.heads import WAYPOINT_SCALE_M
 from policy.lora import apply_lora, freeze_all_but_lora
 from policy.model import STAT_BUFFERS, PolicyModel
-from policy.state_file import read_state_json, write_state_file
+from policy.state_file import pack_training_tensors, read_state_json, unpack_training_tensors, write_state_file
 from policy.weight_average import WeightAverage
 
 logger = logging.getLogger(__name__)
@@ -337,17 +337,11 @@ class Trainer:
     # -- resumable state -------------------------------------------------------------------------
     def save_state(self) -> None:
         self.out_dir.mkdir(parents=True, exist_ok=True)
-        tensors = {f"model.{k}": v.detach().contiguous().clone() for k, v in self.model.state_dict().items()}
-        for i, p in enumerate(self.params):
-            st = self.opt.state.get(p, {})
-            for k in ("exp_avg", "exp_avg_sq", "step"):
-                if k in st:
-                    tensors[f"opt.{i}.{k}"] = torch.as_tensor(st[k]).contiguous().clone()
+        tensors = pack_training_tensors(self.model, self.params, self.opt)
         if self.ema is not None:
             tensors.update(self.ema.state_tensors("ema."))
         for i, extra in enumerate(self.extra_emas):
             tensors.update(extra.state_tensors(f"ema_extra{i}."))
-        tensors["torch_rng"] = torch.get_rng_state()
         state = json.dumps({"step": self.step, "elapsed_s": self.elapsed_s, "train": to_dict(self.cfg),
                             "rng": self.rng.bit_generator.state, "recent": self.recent[-100:],
                             "recent_waypoint": self.recent_waypoint[-100:],
@@ -382,10 +376,7 @@ class Trainer:
         if state["fingerprint"] != self.data.fingerprint:
             raise CheckpointMismatchError("demos", "the resume state was trained on a different demo set")
         tensors = load_file(str(path))
-        self.model.load_state_dict({k[6:]: v for k, v in tensors.items() if k.startswith("model.")}, strict=True)
-        for i, p in enumerate(self.params):
-            if f"opt.{i}.exp_avg" in tensors:
-                self.opt.state[p] = {k: tensors[f"opt.{i}.{k}"] for k in ("step", "exp_avg", "exp_avg_sq")}
+        unpack_training_tensors(tensors, self.model, self.params, self.opt)
         averages = [(self.ema, "ema.")] if self.ema is not None else []
         averages += [(x, f"ema_extra{i}.") for i, x in enumerate(self.extra_emas)]
         try:
@@ -394,7 +385,6 @@ class Trainer:
         except (KeyError, ValueError) as exc:
             raise CheckpointError(f"--resume: the weight average in {self.out_dir / STATE_TENSORS} does not "
                                   f"match this run ({exc})") from exc
-        torch.set_rng_state(tensors["torch_rng"])
         self.rng.bit_generator.state = state["rng"]
         self.step = int(state["step"])
         self.elapsed_s = float(state["elapsed_s"])

@@ -7,6 +7,7 @@ import numpy as np
 
 from evaluation.vlash import VlashConfig, offset_frames, train_vlash
 from policy.inference import load_edge_policy
+from tests.safetensors_support import assert_same_checkpoint_weights
 
 
 def test_offsets_uniform_and_clamped() -> None:
@@ -49,21 +50,6 @@ def test_the_shipped_vlash_checkpoint_is_the_methods_default() -> None:
     assert config["train"]["name"] == "vlash"
 
 
-def _vlash_weights(path) -> dict:
-    from safetensors.torch import load_file
-
-    return load_file(str(path / "model.safetensors"))
-
-
-def _same_weights(a, b) -> None:
-    import torch
-
-    wa, wb = _vlash_weights(a), _vlash_weights(b)
-    assert wa.keys() == wb.keys()
-    for k in wa:
-        assert torch.equal(wa[k], wb[k]), k
-
-
 def _steps_logged(path) -> list[int]:
     import json
 
@@ -102,7 +88,7 @@ def test_a_signal_stops_vlash_at_a_step_end_and_the_resumed_run_equals_a_straigh
     assert (tmp_path / "a" / STATE_TENSORS).is_file() and not (tmp_path / "a/model.safetensors").exists()
     train_vlash(init, demos, tmp_path / "a", cfg, cache, progress=False, resume=True)
     train_vlash(init, demos, tmp_path / "b", cfg, cache, progress=False)
-    _same_weights(tmp_path / "a", tmp_path / "b")
+    assert_same_checkpoint_weights(tmp_path / "a", tmp_path / "b")
     assert _steps_logged(tmp_path / "a") == [1, 2, 3, 4]
     # a state is only resumed by the run that made it
     with pytest.raises(EvalConfigError, match="lr=0.5"):
@@ -138,5 +124,5 @@ def test_a_crashed_vlash_run_resumes_from_its_last_save_and_drops_the_lines_logg
     assert (tmp_path / "a/train_log.jsonl").read_text().count("\n") == 3
     train_vlash(init, demos, tmp_path / "a", cfg, cache, progress=False, resume=True)  # from step 2
     train_vlash(init, demos, tmp_path / "b", cfg, cache, progress=False)
-    _same_weights(tmp_path / "a", tmp_path / "b")
+    assert_same_checkpoint_weights(tmp_path / "a", tmp_path / "b")
     assert _steps_logged(tmp_path / "a") == [1, 2, 3, 4, 5]

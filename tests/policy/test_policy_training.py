@@ -20,6 +20,7 @@ from policy.errors import CheckpointMismatchError, ConfigError, DemoDataError, T
 from policy.inference import CloudBackbone, load_cloud_backbone, load_edge_policy
 from policy.model import PolicyModel
 from policy.training import Trainer, make_batch, prepare_data
+from tests.safetensors_support import assert_same_checkpoint_weights
 
 STEPS = dict(log_every=1, ckpt_every=1000, lr_warmup_steps=1, lambda_warmup_steps=2, holdout_every=3,
              batch_size=8)
@@ -140,7 +141,7 @@ def test_train_two_steps_then_resume_equals_straight_run(data, tmp_path) -> None
     assert resumed.step == 2
     resumed.run(progress=False)
     Trainer(cfg4, data, tmp_path / "b").run(progress=False)
-    _assert_same_weights(tmp_path / "a", tmp_path / "b", ("",))
+    assert_same_checkpoint_weights(tmp_path / "a", tmp_path / "b", ("",))
     log = [json.loads(line) for line in (tmp_path / "a/train_log.jsonl").read_text().splitlines()]
     assert [r["step"] for r in log] == [1, 2, 3, 4]
     with pytest.raises(CheckpointMismatchError, match="lr"):
@@ -174,7 +175,7 @@ def test_a_signal_stops_training_at_a_step_end_and_the_state_resumes_to_the_stra
     assert resumed.step == 2
     resumed.run(progress=False)
     Trainer(cfg, data, tmp_path / "b").run(progress=False)
-    _assert_same_weights(tmp_path / "a", tmp_path / "b", ("",))
+    assert_same_checkpoint_weights(tmp_path / "a", tmp_path / "b", ("",))
     # a second signal does not wait for the step's end
     again = Trainer(cfg, data, tmp_path / "c")
     _signal_after_step(again, 1, times=2)
@@ -525,16 +526,6 @@ def test_edge_keypoints_config_is_validated_and_release_keeps_the_edge_images(sy
         dataclasses.replace(m, edge_keypoint_cameras=("thermal",))
 
 
-def _assert_same_weights(a: Path, b: Path, subdirs: tuple[str, ...]) -> None:
-    """The checkpoints in each subdir of a and b hold exactly the same tensors."""
-    for sub in subdirs:
-        x = load_file(str(a / sub / "model.safetensors"))
-        y = load_file(str(b / sub / "model.safetensors"))
-        assert x.keys() == y.keys(), sub
-        for k in x:
-            torch.testing.assert_close(x[k], y[k], atol=0, rtol=0, msg=f"{sub or 'ema'}:{k}")
-
-
 def test_ema_checkpoint_holds_the_average_raw_the_last_step_and_resume_keeps_both(data, stage1, tmp_path) -> None:
     from policy.weight_average import WeightAverage
 
@@ -567,7 +558,7 @@ def test_ema_checkpoint_holds_the_average_raw_the_last_step_and_resume_keeps_bot
     resumed.load_state()
     assert resumed.ema is not None and resumed.ema.updates == 2
     resumed.run(progress=False)
-    _assert_same_weights(tmp_path / "a", b, ("", "raw"))
+    assert_same_checkpoint_weights(tmp_path / "a", b, ("", "raw"))
     with pytest.raises(CheckpointMismatchError, match="ema_decay"):
         Trainer(dataclasses.replace(cfg4, ema_decay=0.9), data, tmp_path / "a", init_from=stage1).load_state()
 
@@ -615,7 +606,7 @@ def test_extra_averages_are_written_beside_the_checkpoint_and_resume(data, stage
     resumed.load_state()
     assert [x.updates for x in resumed.extra_emas] == [2, 2]
     resumed.run(progress=False)
-    _assert_same_weights(tmp_path / "a", b, ("ema_0.9", "ema_0.25"))
+    assert_same_checkpoint_weights(tmp_path / "a", b, ("ema_0.9", "ema_0.25"))
     with pytest.raises(CheckpointMismatchError, match="ema_extra_decays"):
         Trainer(dataclasses.replace(cfg3, ema_extra_decays=(0.9,)), data, tmp_path / "a", init_from=stage1).load_state()
 
