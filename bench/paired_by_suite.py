@@ -4,9 +4,9 @@
 splits the same pairing by suite and d_max (`--by d_max`, the default) or by suite and task
 (`--by task`), and gives per head: the episodes whose first close was nearest another movable
 object (`grasp.first_close.nearest` ≠ `grasp.target`, evaluation/grasp.py), and over the episodes
-that closed, the median distance of the first close from the target and the median of the
-target's x offset from the hand there (target − hand, cm; world x points away from the robot's
-base).  `--categories` adds a second table: each head's episodes per outcome category of
+that closed, the median distance of the first close from the target and the medians of the
+target's x and y offsets from the hand there (target − hand, cm; world x points away from the
+robot's base, y to its left).  `--categories` adds a second table: each head's episodes per outcome category of
 `evaluation.grasp.classify` (pick tasks; the labels of `grasp.CATEGORY_LABELS`).  Only episodes both
 stores hold count (the base may be a larger sweep, e.g. the full one).
 
@@ -60,7 +60,7 @@ def main(argv: list[str] | None = None) -> int:
     if not keys:
         raise SystemExit("the two stores share no episode")
     cells: dict[tuple[str, Any], dict[str, int]] = defaultdict(lambda: defaultdict(int))
-    closes: dict[tuple[str, Any], dict[str, list[tuple[float, float]]]] = defaultdict(lambda: defaultdict(list))
+    closes: dict[tuple[str, Any], dict[str, list[tuple[float, float, float]]]] = defaultdict(lambda: defaultdict(list))
     for k in keys:
         # record_key: method, suite, task, d_max, seed, episode
         suite, split = k[1], (k[2].split("/", 1)[-1] if args.by == "task" else k[3])
@@ -78,14 +78,14 @@ def main(argv: list[str] | None = None) -> int:
                     c[f"{side}_cat_{classify(rec['success'], rec['grasp'])}"] += 1
                 first = (rec.get("grasp") or {}).get("first_close")
                 if first and "offset_xy_m" in first:
-                    closes[cell][side].append((first["target_xy_m"], first["offset_xy_m"][0]))
+                    closes[cell][side].append((first["target_xy_m"], *first["offset_xy_m"][:2]))
     rows = []
     for (s, d), c in sorted(cells.items(), key=lambda kv: (kv[0][0] == "all", kv[0][0], str(kv[0][1]))):
         row = {"suite": s, args.by: d, **c, "exact_p": round(mcnemar_exact_p(c["only_base"], c["only_other"]), 4)}
         for side in ("base", "other"):
-            got = np.array(closes[(s, d)][side]).reshape(-1, 2)
-            row[f"{side}_first_close_cm"] = round(100 * float(np.median(got[:, 0])), 1) if len(got) else None
-            row[f"{side}_first_close_dx_cm"] = round(100 * float(np.median(got[:, 1])), 1) if len(got) else None
+            got = np.array(closes[(s, d)][side]).reshape(-1, 3)
+            for col, name in ((0, "first_close_cm"), (1, "first_close_dx_cm"), (2, "first_close_dy_cm")):
+                row[f"{side}_{name}"] = round(100 * float(np.median(got[:, col])), 1) if len(got) else None
         rows.append(row)
     for row in rows:
         for side in ("base", "other"):
@@ -99,14 +99,15 @@ def main(argv: list[str] | None = None) -> int:
         return "–" if v is None else f"{v:.1f}"
 
     print(f"| suite | {args.by} | episodes | {args.base} | {args.other} | first close nearest another object "
-          f"(base / other) | first close from the target, median cm (base / other) | target − hand x there, "
+          f"(base / other) | first close from the target, median cm (base / other) | target − hand x, y there, "
           f"median cm (base / other) | only base / only other, exact p |")
     print("|---|---|---|---|---|---|---|---|---|")
     for r in rows:
         print(f"| {r['suite']} | {r[args.by]} | {r['episodes']} | {r['base']} | {r['other']} | "
               f"{r['base_wrong_object']} / {r['other_wrong_object']} | {cm(r['base_first_close_cm'])} / "
-              f"{cm(r['other_first_close_cm'])} | {cm(r['base_first_close_dx_cm'])} / "
-              f"{cm(r['other_first_close_dx_cm'])} | {r['only_base']} / {r['only_other']}, p {r['exact_p']:.3f} |")
+              f"{cm(r['other_first_close_cm'])} | {cm(r['base_first_close_dx_cm'])}, "
+              f"{cm(r['base_first_close_dy_cm'])} / {cm(r['other_first_close_dx_cm'])}, "
+              f"{cm(r['other_first_close_dy_cm'])} | {r['only_base']} / {r['only_other']}, p {r['exact_p']:.3f} |")
     if args.categories:
         print(f"\nEpisodes per outcome (pick tasks), base / other\n\n| suite | {args.by} | "
               + " | ".join(CATEGORY_LABELS[c] for c in CATEGORIES) + " |")
