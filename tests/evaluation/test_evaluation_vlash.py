@@ -81,10 +81,11 @@ def test_a_signal_stops_vlash_at_a_step_end_and_the_resumed_run_equals_a_straigh
         return out
 
     stopped.train_step = step_then_signal  # type: ignore[method-assign]
+    before = signal.getsignal(signal.SIGINT)  # SIG_IGN, not the default, under nohup or a background job
     with pytest.raises(TrainingInterrupted) as info:
         stopped.run(progress=False)
     assert (info.value.step, info.value.steps, info.value.signum) == (2, 4, signal.SIGINT)
-    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
+    assert signal.getsignal(signal.SIGINT) is before  # the handlers are put back
     assert (tmp_path / "a" / STATE_TENSORS).is_file() and not (tmp_path / "a/model.safetensors").exists()
     train_vlash(init, demos, tmp_path / "a", cfg, cache, progress=False, resume=True)
     train_vlash(init, demos, tmp_path / "b", cfg, cache, progress=False)

@@ -165,10 +165,11 @@ def test_a_signal_stops_training_at_a_step_end_and_the_state_resumes_to_the_stra
     cfg = dataclasses.replace(preset("single_path"), steps=4, **STEPS)
     stopped = Trainer(cfg, data, tmp_path / "a")
     _signal_after_step(stopped, 2)
+    before = signal.getsignal(signal.SIGINT)  # SIG_IGN, not the default, under nohup or a background job
     with pytest.raises(TrainingInterrupted) as info:
         stopped.run(progress=False)
     assert (info.value.step, info.value.steps, info.value.signum) == (2, 4, signal.SIGINT)
-    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler  # the handlers are put back
+    assert signal.getsignal(signal.SIGINT) is before  # the handlers are put back
     assert not (tmp_path / "a/model.safetensors").exists()  # no checkpoint of an unfinished run
     resumed = Trainer(cfg, data, tmp_path / "a")
     resumed.load_state()
