@@ -120,14 +120,18 @@ def _register_compare(sub: argparse._SubParsersAction) -> None:
 
 
 def _compare(args: argparse.Namespace) -> int:
-    from evaluation.compare import compare_groups, format_comparison, parse_group
+    from evaluation.compare import compare_groups, format_comparison, group_hosts, host_warning, parse_group
     from evaluation.errors import EvaluationError
 
     try:
-        rows = compare_groups([parse_group(t) for t in args.results], args.method)
+        groups = [parse_group(t) for t in args.results]
+        rows = compare_groups(groups, args.method)
+        warning = host_warning(group_hosts(groups, args.method))
     except EvaluationError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
+    if warning:
+        print(f"warning: {warning}", file=sys.stderr)
     if args.json:
         print(json.dumps([r.to_dict() for r in rows], indent=2))
     else:

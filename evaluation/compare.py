@@ -135,6 +135,34 @@ def load_head(dirs: Sequence[Path], method: str | None = None) -> dict[EpisodeKe
     return merged
 
 
+def host_label(record: dict[str, Any]) -> str:
+    """The kind of host a record ran on: CPU model and the kernels torch picked ("unknown" for
+    records written before `host` was kept)."""
+    host = record.get("host") or {}
+    if not host:
+        return "unknown"
+    return f"{host.get('cpu_model', '?')} ({host.get('cpu_capability', '?')})"
+
+
+def group_hosts(groups: Sequence[Group], method: str | None = None) -> dict[str, list[str]]:
+    """Per group name, the kinds of host its heads' records ran on, sorted."""
+    return {g.name: sorted({host_label(r) for head in g.heads for d in head for r in _method_records(d, method)})
+            for g in groups}
+
+
+def host_warning(hosts: dict[str, list[str]]) -> str | None:
+    """A warning when the compared records ran on more than one kind of host: an episode is bit for bit
+    reproducible only on one (docs/design-notes.md), so the pairs then mix a head change with a host
+    change.  None when every record names the same host (or none names one)."""
+    known = sorted({h for hs in hosts.values() for h in hs if h != "unknown"})
+    if len(known) < 2:
+        return None
+    per = "; ".join(f"{name}: {', '.join(hs)}" for name, hs in hosts.items())
+    return (f"the compared records ran on {len(known)} kinds of host ({per}). An episode is reproducible only "
+            f"on one: the same weights on AVX2 and AVX512 kernels differed in 8 of 480 goal and 36 of 480 spatial "
+            f"outcomes (docs/training.md, the host check), so read small differences with that in mind")
+
+
 def mcnemar_exact_p(only_a: int, only_b: int) -> float:
     """Two-sided exact McNemar p: the binomial(n, 1/2) tail of the smaller discordant count, doubled."""
     n = only_a + only_b

@@ -159,3 +159,34 @@ def test_a_head_spread_over_sweeps_is_merged_and_checked(tmp_path: Path) -> None
     for bad in ("A=x+", "A=+x", "x++y"):
         with pytest.raises(EvalConfigError, match=r"DIR\[\+DIR"):
             parse_group(bad)
+
+
+def _set_host(d: Path, capability: str | None) -> None:
+    lines = (d / "results.jsonl").read_text().splitlines()
+    recs = [json.loads(x) for x in lines]
+    for r in recs:
+        if capability is not None:
+            r["host"] = {"cpu_capability": capability, "cpu_model": "AMD EPYC", "torch_threads": 1}
+    (d / "results.jsonl").write_text("".join(json.dumps(r) + "\n" for r in recs))
+
+
+def test_records_from_two_kinds_of_host_are_compared_with_a_warning(tmp_path: Path) -> None:
+    from evaluation.compare import group_hosts, host_warning
+
+    a, b, c = (_write(tmp_path / n, [True, False] * 3) for n in ("a", "b", "c"))
+    _set_host(a, "AVX2")
+    _set_host(b, "AVX512")
+    _set_host(c, "AVX2")
+    same = [parse_group(str(a)), parse_group(f"c={c}")]
+    assert host_warning(group_hosts(same)) is None
+    mixed = [parse_group(str(a)), parse_group(f"b={b}")]
+    hosts = group_hosts(mixed)
+    assert hosts["b"] == ["AMD EPYC (AVX512)"]
+    warning = host_warning(hosts)
+    assert warning is not None and "2 kinds of host" in warning and "AVX512" in warning
+    unknown = _write(tmp_path / "old", [True] * 6)  # records from before `host` was kept
+    assert host_warning(group_hosts([parse_group(str(a)), parse_group(str(unknown))])) is None
+    cmd = [sys.executable, "-m", "cloudedge", "eval", "compare", str(a), f"b={b}", "--json"]
+    out = subprocess.run(cmd, capture_output=True, text=True, timeout=60)
+    assert out.returncode == 0 and "warning: the compared records ran on 2 kinds of host" in out.stderr
+    assert json.loads(out.stdout)[1]["only_this"] == 0  # the comparison itself is unchanged
