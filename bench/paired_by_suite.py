@@ -8,7 +8,8 @@ that closed, the median distance of the first close from the target and the medi
 target's x and y offsets from the hand there (target − hand, cm; world x points away from the
 robot's base, y to its left).  `--categories` adds a second table: each head's episodes per outcome category of
 `evaluation.grasp.classify` (pick tasks; the labels of `grasp.CATEGORY_LABELS`).  Only episodes both
-stores hold count (the base may be a larger sweep, e.g. the full one).
+stores hold count (the base may be a larger sweep, e.g. the full one).  Like `eval compare`, it warns
+on stderr when the paired records ran on more than one kind of host.
 
 Usage: .venv/bin/python bench/paired_by_suite.py BASE_DIR OTHER_DIR [--method cloudedge] [--by d_max|task]
            [--categories] [--json]
@@ -53,12 +54,16 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--json", action="store_true", help="print one JSON object")
     args = ap.parse_args(argv)
     a, b = load(args.base, args.method), load(args.other, args.method)
-    from evaluation.compare import mcnemar_exact_p
+    from evaluation.compare import host_label, host_warning, mcnemar_exact_p
     from evaluation.grasp import CATEGORIES, CATEGORY_LABELS, classify, first_close_wrong
 
     keys = sorted(set(a) & set(b))
     if not keys:
         raise SystemExit("the two stores share no episode")
+    warning = host_warning({str(args.base): sorted({host_label(a[k]) for k in keys}),
+                            str(args.other): sorted({host_label(b[k]) for k in keys})})
+    if warning:
+        print(f"warning: {warning}", file=sys.stderr)
     cells: dict[tuple[str, Any], dict[str, int]] = defaultdict(lambda: defaultdict(int))
     closes: dict[tuple[str, Any], dict[str, list[tuple[float, float, float]]]] = defaultdict(lambda: defaultdict(list))
     for k in keys:

@@ -64,3 +64,16 @@ def test_markdown_row_text(tmp_path: Path, capsys) -> None:
     load_bench("paired_by_suite").main([str(base), str(other), "--by", "task"])
     line = next(x for x in capsys.readouterr().out.splitlines() if x.startswith("| spatial | x |"))
     assert "| 1.0, -3.0 / 2.0, 4.0 |" in line and "| 1 / 0, p 1.000 |" in line
+
+
+def test_warns_when_the_stores_ran_on_two_kinds_of_host(tmp_path: Path) -> None:
+    t = "spatial/x"
+    recs = [_rec(t, 0, True, (0.01, -0.03))]
+    base = _store(tmp_path / "b", [{**r, "host": {"cpu_model": "AMD EPYC", "cpu_capability": "AVX2"}} for r in recs])
+    other = _store(tmp_path / "o", [{**r, "host": {"cpu_model": "AMD EPYC", "cpu_capability": "AVX512"}} for r in recs])
+    cmd = [sys.executable, str(ROOT / "bench" / "paired_by_suite.py"), str(base), str(other), "--json"]
+    out = subprocess.run(cmd, capture_output=True, text=True, timeout=60, check=True)
+    assert "2 kinds of host" in out.stderr
+    same = subprocess.run(cmd[:2] + [str(base), str(base), "--json"], capture_output=True, text=True, timeout=60,
+                          check=True)
+    assert "warning" not in same.stderr
