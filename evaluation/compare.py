@@ -159,8 +159,7 @@ def host_warning(hosts: dict[str, list[str]]) -> str | None:
         return None
     per = "; ".join(f"{name}: {', '.join(hs)}" for name, hs in hosts.items())
     return (f"the compared records ran on {len(known)} kinds of host ({per}). An episode is reproducible only "
-            f"on one: the same weights on AVX2 and AVX512 kernels differed in 8 of 480 goal and 36 of 480 spatial "
-            f"outcomes (docs/training.md, the host check), so read small differences with that in mind")
+            f"on one kind, so small differences may be the host's (measured in docs/training.md, the host check)")
 
 
 def mcnemar_exact_p(only_a: int, only_b: int) -> float:
