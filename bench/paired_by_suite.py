@@ -30,16 +30,14 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 
 def load(d: Path, method: str) -> dict[tuple[Any, ...], dict[str, Any]]:
-    """`method`'s records in store `d`, keyed by episode (evaluation.store's reader and key)."""
-    from evaluation.store import RESULTS_FILE, read_records, record_key
+    """`method`'s records in store `d`, keyed by episode (evaluation.compare's loader and checks)."""
+    from evaluation.compare import load_head_records
+    from evaluation.errors import EvaluationError
 
-    path = d / RESULTS_FILE
-    if not path.is_file():
-        raise SystemExit(f"{d}: no {RESULTS_FILE}")
-    out = {record_key(r): r for r in read_records(path) if r.get("method") == method}
-    if not out:
-        raise SystemExit(f"{d}: no {method} records")
-    return out
+    try:
+        return load_head_records([d], method)
+    except EvaluationError as exc:
+        raise SystemExit(f"error: {exc}") from None
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -54,9 +52,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--json", action="store_true", help="print one JSON object")
     args = ap.parse_args(argv)
     a, b = load(args.base, args.method), load(args.other, args.method)
-    from evaluation.compare import host_label, host_warning, mcnemar_exact_p
+    from evaluation.compare import EPISODE_FIELDS, host_label, host_warning, mcnemar_exact_p
     from evaluation.grasp import CATEGORIES, CATEGORY_LABELS, classify, first_close_wrong
 
+    i_suite, i_task, i_d_max = (EPISODE_FIELDS.index(f) for f in ("suite", "task", "d_max"))
     keys = sorted(set(a) & set(b))
     if not keys:
         raise SystemExit("the two stores share no episode")
@@ -67,8 +66,7 @@ def main(argv: list[str] | None = None) -> int:
     cells: dict[tuple[str, Any], dict[str, int]] = defaultdict(lambda: defaultdict(int))
     closes: dict[tuple[str, Any], dict[str, list[tuple[float, float, float]]]] = defaultdict(lambda: defaultdict(list))
     for k in keys:
-        # record_key: method, suite, task, d_max, seed, episode
-        suite, split = k[1], (k[2].split("/", 1)[-1] if args.by == "task" else k[3])
+        suite, split = k[i_suite], (k[i_task].split("/", 1)[-1] if args.by == "task" else k[i_d_max])
         for cell in ((suite, split), (suite, "all"), ("all", "all")):
             c = cells[cell]
             c["episodes"] += 1

@@ -120,13 +120,13 @@ def _register_compare(sub: argparse._SubParsersAction) -> None:
 
 
 def _compare(args: argparse.Namespace) -> int:
-    from evaluation.compare import compare_groups, format_comparison, group_hosts, host_warning, parse_group
+    from evaluation.compare import compare_groups, comparison_hosts, format_comparison, host_warning, parse_group
     from evaluation.errors import EvaluationError
 
     try:
         groups = [parse_group(t) for t in args.results]
         rows = compare_groups(groups, args.method)
-        warning = host_warning(group_hosts(groups, args.method))
+        warning = host_warning(comparison_hosts(rows))
     except EvaluationError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2

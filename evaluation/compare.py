@@ -51,6 +51,7 @@ class GroupComparison:
     per_suite: dict[str, tuple[int, ...]] | None = None  # successes per head in each suite (all d_max)
     # paired groups only: (only_base, only_this, exact p) over each suite's episodes
     paired_per_suite: dict[str, tuple[int, int, float]] | None = None
+    hosts: tuple[str, ...] = ()  # the kinds of host (host_label) its heads' compared records ran on, sorted
 
     @property
     def mean(self) -> float:
@@ -72,7 +73,8 @@ class GroupComparison:
                 "per_suite": None if self.per_suite is None else {s: list(v) for s, v in self.per_suite.items()},
                 "paired_per_suite": None if self.paired_per_suite is None else {
                     s: {"only_base": a, "only_this": b, "p_value": pv}
-                    for s, (a, b, pv) in self.paired_per_suite.items()}}
+                    for s, (a, b, pv) in self.paired_per_suite.items()},
+                "hosts": list(self.hosts)}
 
 
 def parse_group(text: str) -> Group:
@@ -110,13 +112,13 @@ def load_outcomes(results_dir: Path, method: str | None = None) -> dict[EpisodeK
     return {record_key(r, EPISODE_FIELDS): r["success"] for r in _method_records(results_dir, method)}
 
 
-def load_head(dirs: Sequence[Path], method: str | None = None) -> dict[EpisodeKey, bool]:
-    """One head's episodes from the sweeps it was run in.  The sweeps must have run the same weights
-    (each record's `weights_sha`, evaluation.weights_id), and an episode two of them hold must have
-    the same outcome."""
+def load_head_records(dirs: Sequence[Path], method: str | None = None) -> dict[EpisodeKey, dict[str, Any]]:
+    """One head's episode records from the sweeps it was run in, keyed by episode.  The sweeps must have
+    run the same weights (each record's `weights_sha`, evaluation.weights_id), and an episode two of
+    them hold must have the same outcome (the first sweep's record is kept)."""
     from evaluation.weights_id import WeightsId, distinct_weights, record_id
 
-    merged: dict[EpisodeKey, bool] = {}
+    merged: dict[EpisodeKey, dict[str, Any]] = {}
     found: dict[WeightsId, Path] = {}
     for d in dirs:
         for r in _method_records(d, method):
@@ -124,7 +126,7 @@ def load_head(dirs: Sequence[Path], method: str | None = None) -> dict[EpisodeKe
             if rid is not None:
                 found.setdefault(rid, d)
             key = record_key(r, EPISODE_FIELDS)
-            if merged.setdefault(key, r["success"]) != r["success"]:
+            if merged.setdefault(key, r)["success"] != r["success"]:
                 episode = ", ".join(f"{f} {v}" for f, v in zip(EPISODE_FIELDS, key))
                 raise EvalConfigError(f"{' + '.join(map(str, dirs))}: the sweeps disagree on the episode "
                                       f"({episode}); are they the same head?")
@@ -135,6 +137,11 @@ def load_head(dirs: Sequence[Path], method: str | None = None) -> dict[EpisodeKe
     return merged
 
 
+def load_head(dirs: Sequence[Path], method: str | None = None) -> dict[EpisodeKey, bool]:
+    """Success per episode of one head (load_head_records' checks)."""
+    return {k: r["success"] for k, r in load_head_records(dirs, method).items()}
+
+
 def host_label(record: dict[str, Any]) -> str:
     """The kind of host a record ran on: CPU model and the kernels torch picked ("unknown" for
     records written before `host` was kept)."""
@@ -142,12 +149,6 @@ def host_label(record: dict[str, Any]) -> str:
     if not host:
         return "unknown"
     return f"{host.get('cpu_model', '?')} ({host.get('cpu_capability', '?')})"
-
-
-def group_hosts(groups: Sequence[Group], method: str | None = None) -> dict[str, list[str]]:
-    """Per group name, the kinds of host its heads' records ran on, sorted."""
-    return {g.name: sorted({host_label(r) for head in g.heads for d in head for r in _method_records(d, method)})
-            for g in groups}
 
 
 def host_warning(hosts: dict[str, list[str]]) -> str | None:
@@ -175,14 +176,15 @@ def compare_groups(groups: Sequence[Group], method: str | None = None) -> list[G
     """Every group against the first, on the episodes every head of every group finished."""
     if len(groups) < 2:
         raise EvalConfigError("compare needs a base and at least one other results dir or group")
-    outcomes = [[load_head(h, method) for h in g.heads] for g in groups]
+    records = [[load_head_records(h, method) for h in g.heads] for g in groups]
+    outcomes = [[{k: r["success"] for k, r in head.items()} for head in heads] for heads in records]
     common = set.intersection(*(set(o) for heads in outcomes for o in heads))
     if not common:
         raise EvalConfigError("the results share no episode (same suites, tasks, d_max, seeds and episodes)")
     keys = sorted(common)
     base = outcomes[0]
     rows = []
-    for group, heads in zip(groups, outcomes):
+    for group, heads, head_records in zip(groups, outcomes, records):
         per_d: dict[int, list[int]] = {}
         per_s: dict[str, list[int]] = {}
         for k in keys:
@@ -214,8 +216,14 @@ def compare_groups(groups: Sequence[Group], method: str | None = None) -> list[G
             p = mcnemar_exact_p(only_base, only_this)
         rows.append(GroupComparison(group.name, len(keys), tuple(sum(h[k] for k in keys) for h in heads),
                                     only_base, only_this, z, p, {d: tuple(v) for d, v in per_d.items()}, paired_d,
-                                    {s: tuple(per_s[s]) for s in _in_suite_order(per_s)}, paired_s))
+                                    {s: tuple(per_s[s]) for s in _in_suite_order(per_s)}, paired_s,
+                                    tuple(sorted({host_label(h[k]) for h in head_records for k in keys}))))
     return rows
+
+
+def comparison_hosts(rows: Sequence[GroupComparison]) -> dict[str, list[str]]:
+    """Per compared group, the kinds of host of its compared records (host_warning's input)."""
+    return {r.name: list(r.hosts) for r in rows}
 
 
 def _in_suite_order(suites: Iterable[str]) -> list[str]:

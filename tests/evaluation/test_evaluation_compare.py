@@ -171,21 +171,27 @@ def _set_host(d: Path, capability: str | None) -> None:
 
 
 def test_records_from_two_kinds_of_host_are_compared_with_a_warning(tmp_path: Path) -> None:
-    from evaluation.compare import group_hosts, host_warning
+    from evaluation.compare import comparison_hosts, host_warning
+
+    def hosts(*groups: str) -> dict[str, list[str]]:
+        return comparison_hosts(compare_groups([parse_group(g) for g in groups]))
 
     a, b, c = (_write(tmp_path / n, [True, False] * 3) for n in ("a", "b", "c"))
     _set_host(a, "AVX2")
     _set_host(b, "AVX512")
     _set_host(c, "AVX2")
-    same = [parse_group(str(a)), parse_group(f"c={c}")]
-    assert host_warning(group_hosts(same)) is None
-    mixed = [parse_group(str(a)), parse_group(f"b={b}")]
-    hosts = group_hosts(mixed)
-    assert hosts["b"] == ["AMD EPYC (AVX512)"]
-    warning = host_warning(hosts)
+    assert host_warning(hosts(str(a), f"c={c}")) is None
+    mixed = hosts(str(a), f"b={b}")
+    assert mixed["b"] == ["AMD EPYC (AVX512)"]
+    warning = host_warning(mixed)
     assert warning is not None and "2 kinds of host" in warning and "AVX512" in warning
     unknown = _write(tmp_path / "old", [True] * 6)  # records from before `host` was kept
-    assert host_warning(group_hosts([parse_group(str(a)), parse_group(str(unknown))])) is None
+    assert host_warning(hosts(str(a), str(unknown))) is None
+    # only the compared episodes count: c's extra episodes, run on another host, are not paired with a's
+    far = _write(tmp_path / "far", [True] * 2, d_max=40)
+    _set_host(far, "AVX512")
+    assert host_warning(hosts(str(a), f"c={c}+{far}")) is None
+    assert host_warning(hosts(f"{a}+{far}", f"c={c}")) is None
     cmd = [sys.executable, "-m", "cloudedge", "eval", "compare", str(a), f"b={b}", "--json"]
     out = subprocess.run(cmd, capture_output=True, text=True, timeout=60)
     assert out.returncode == 0 and "warning: the compared records ran on 2 kinds of host" in out.stderr
