@@ -282,44 +282,55 @@ _SPATIAL = 32  # keypoints of the *_spatial presets
 SHIPPED_EMA_DECAY = 0.995  # the `cloudedge` preset's weight average (about the last 200 steps)
 
 GROUNDING_WEIGHT = 0.5  # the *_ground presets' TrainConfig.grounding_weight
+# the *_ground presets' suites: without the spatial suite's labels, whose first training lost spatial
+# episodes (docs/training.md, "The variant's full sweep"); --grounding-suites spatial,object,goal is
+# the first candidate's recipe
+SHIPPED_GROUNDING_SUITES = ("object", "goal")
+# The stage 1 shipped until the thirty-first session (checkpoints/single_path then): the stage-2 presets
+# below start from it, so they reproduce the committed heads trained from it (the ablations' checkpoints/
+# ablate_*, checkpoints/previous/cloudedge_s17 and cloudedge_s27)
+PREVIOUS_SINGLE_PATH = "checkpoints/previous/single_path_s2"
 
 PRESETS: dict[str, TrainConfig] = {
     "single_path": TrainConfig(name="single_path", stage="single", model=_SINGLE, steps=3000),
     # the weight average: better than the last step's weights in each of five trainings, on 160-240
     # paired gate episodes each (docs/training.md "The shipped head with the weight average")
     "cloudedge": TrainConfig(name="cloudedge", stage="dualpath", model=_CLOUDEDGE,
-                             init_from="checkpoints/single_path", steps=2000, ema_decay=SHIPPED_EMA_DECAY),
+                             init_from=PREVIOUS_SINGLE_PATH, steps=2000, ema_decay=SHIPPED_EMA_DECAY),
     "ablate_no_vision": TrainConfig(name="ablate_no_vision", stage="dualpath",
                                     model=dataclasses.replace(_CLOUDEDGE, edge_encoder="none"),
-                                    init_from="checkpoints/single_path", steps=2000, ema_decay=SHIPPED_EMA_DECAY),
+                                    init_from=PREVIOUS_SINGLE_PATH, steps=2000, ema_decay=SHIPPED_EMA_DECAY),
     "ablate_large_encoder": TrainConfig(name="ablate_large_encoder", stage="dualpath",
                                         model=dataclasses.replace(_CLOUDEDGE, edge_encoder="lite2"),
-                                        init_from="checkpoints/single_path", steps=2000, ema_decay=SHIPPED_EMA_DECAY),
+                                        init_from=PREVIOUS_SINGLE_PATH, steps=2000, ema_decay=SHIPPED_EMA_DECAY),
     "ablate_fresh_only": TrainConfig(name="ablate_fresh_only", stage="dualpath", model=_CLOUDEDGE,
-                                     init_from="checkpoints/single_path", steps=2000, loss_paths="fresh",
+                                     init_from=PREVIOUS_SINGLE_PATH, steps=2000, loss_paths="fresh",
                                      ema_decay=SHIPPED_EMA_DECAY),
     "ablate_stale_only": TrainConfig(name="ablate_stale_only", stage="dualpath", model=_CLOUDEDGE,
-                                     init_from="checkpoints/single_path", steps=2000, loss_paths="stale",
+                                     init_from=PREVIOUS_SINGLE_PATH, steps=2000, loss_paths="stale",
                                      ema_decay=SHIPPED_EMA_DECAY),
     "cloudedge_edge_proprio": TrainConfig(name="cloudedge_edge_proprio", stage="dualpath",
                                           model=dataclasses.replace(_CLOUDEDGE, edge_proprio=True),
-                                          init_from="checkpoints/single_path", steps=2000),
+                                          init_from=PREVIOUS_SINGLE_PATH, steps=2000),
     "ablate_both": TrainConfig(name="ablate_both", stage="dualpath", model=_CLOUDEDGE,
-                               init_from="checkpoints/single_path", steps=2000, ema_decay=SHIPPED_EMA_DECAY),
+                               init_from=PREVIOUS_SINGLE_PATH, steps=2000, ema_decay=SHIPPED_EMA_DECAY),
     # not in the paper: the edge encoder's last block fine-tuned with the head (model.edge_tail_blocks)
     "cloudedge_tail": TrainConfig(name="cloudedge_tail", stage="dualpath",
                                   model=dataclasses.replace(_CLOUDEDGE, edge_feature="map16", edge_tail_blocks=1),
-                                  init_from="checkpoints/single_path", steps=2000, ema_decay=SHIPPED_EMA_DECAY),
+                                  init_from=PREVIOUS_SINGLE_PATH, steps=2000, ema_decay=SHIPPED_EMA_DECAY),
     # not in the paper: the grounding auxiliary on rendered reset scenes (policy/grounding.py), in stage 1
-    # and, from that stage 1, in the edge-tail stage 2
+    # and, from that stage 1, in the edge-tail stage 2.  The shipped recipe since the thirty-second
+    # session: single_path_ground → checkpoints/single_path, then cloudedge_tail_ground from it →
+    # checkpoints/cloudedge (docs/training.md, "The variant's full sweep")
     "single_path_ground": TrainConfig(name="single_path_ground", stage="single",
                                       model=dataclasses.replace(_SINGLE, grounding_aux=True), steps=3000,
-                                      grounding_weight=GROUNDING_WEIGHT),
+                                      grounding_weight=GROUNDING_WEIGHT, grounding_suites=SHIPPED_GROUNDING_SUITES),
     "cloudedge_tail_ground": TrainConfig(name="cloudedge_tail_ground", stage="dualpath",
                                          model=dataclasses.replace(_CLOUDEDGE, edge_feature="map16",
                                                                    edge_tail_blocks=1, grounding_aux=True),
-                                         init_from="checkpoints/candidates/single_path_ground", steps=2000,
-                                         ema_decay=SHIPPED_EMA_DECAY, grounding_weight=GROUNDING_WEIGHT),
+                                         init_from="checkpoints/single_path", steps=2000,
+                                         ema_decay=SHIPPED_EMA_DECAY, grounding_weight=GROUNDING_WEIGHT,
+                                         grounding_suites=SHIPPED_GROUNDING_SUITES),
     "single_path_spatial": TrainConfig(name="single_path_spatial", stage="single",
                                        model=dataclasses.replace(_SINGLE, spatial_keypoints=_SPATIAL),
                                        steps=3000),

@@ -1,0 +1,62 @@
+"""The training presets reproduce the committed checkpoints: each one's recorded TrainConfig is its
+preset's, field by field, so `cloudedge train --config NAME` is the recipe the checkpoint names."""
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from policy.config import PREVIOUS_SINGLE_PATH, preset, to_dict
+
+ROOT = Path(__file__).resolve().parents[2]
+
+# committed checkpoint → the preset that trained it
+SHIPPED = [
+    ("checkpoints/single_path", "single_path_ground"),
+    ("checkpoints/cloudedge", "cloudedge_tail_ground"),
+    (PREVIOUS_SINGLE_PATH, "single_path"),
+    ("checkpoints/previous/cloudedge_s27", "cloudedge_tail"),
+    ("checkpoints/previous/cloudedge_s17", "cloudedge"),
+    ("checkpoints/ablate_no_vision", "ablate_no_vision"),
+    ("checkpoints/ablate_large_encoder", "ablate_large_encoder"),
+    ("checkpoints/ablate_fresh_only", "ablate_fresh_only"),
+    ("checkpoints/ablate_stale_only", "ablate_stale_only"),
+]
+
+
+def _differences(recorded: dict[str, Any], wanted: dict[str, Any], prefix: str = "") -> list[str]:
+    """Fields the record holds with another value than the preset's.  A field the record lacks was added
+    to TrainConfig after that training and is not compared."""
+    out = []
+    for key, value in recorded.items():
+        if key not in wanted:
+            out.append(f"{prefix}{key}: not in the preset")
+        elif isinstance(value, dict):
+            out += _differences(value, wanted[key], prefix=f"{prefix}{key}.")
+        elif value != wanted[key]:
+            out.append(f"{prefix}{key}: {value!r} recorded, {wanted[key]!r} in the preset")
+    return out
+
+
+@pytest.mark.parametrize("checkpoint,name", SHIPPED)
+def test_a_committed_checkpoint_was_trained_by_its_preset(checkpoint: str, name: str) -> None:
+    config = json.loads((ROOT / checkpoint / "config.json").read_text())
+    wanted = json.loads(json.dumps(to_dict(preset(name))))  # tuples as the record's lists
+    assert _differences(config["train"], wanted) == []
+
+
+@pytest.mark.parametrize("checkpoint,name", SHIPPED)
+def test_a_committed_checkpoint_starts_from_a_committed_one(checkpoint: str, name: str) -> None:
+    """The init a checkpoint records is committed (not a run dir), and is its preset's init."""
+    config = json.loads((ROOT / checkpoint / "config.json").read_text())
+    init = config["init_from"]
+    assert init == preset(name).init_from
+    if init is not None:
+        assert (ROOT / init / "model.safetensors").is_file(), init
+
+
+def test_the_shipped_stage_two_starts_from_the_shipped_stage_one() -> None:
+    assert preset("cloudedge_tail_ground").init_from == "checkpoints/single_path"
+    assert preset("single_path_ground").grounding_suites == ("object", "goal")
