@@ -10,7 +10,7 @@ import sys
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from policy.config import CAMERAS, EDGE_FEATURES, GRIPPER_OUTPUTS
+from policy.config import CAMERAS, EDGE_FEATURES, GRIPPER_OUTPUTS, SHIPPED_GROUNDING_SUITES
 from sim.errors import SimError
 
 GROUNDING_SUITE_CHOICES = ("spatial", "object", "goal", "long", "pilot")  # sim.tasks.SUITES (tested)
@@ -67,7 +67,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--grounding-suites", default=None, metavar="SUITES",
                    help=f"comma-separated suites whose tasks label the grounding scenes (each with its first goal's "
                         f"object and site), from "
-                        f"{','.join(GROUNDING_SUITE_CHOICES)} (default spatial,object,goal)")
+                        f"{','.join(GROUNDING_SUITE_CHOICES)} (default: the config's; the *_ground presets: "
+                        f"{','.join(SHIPPED_GROUNDING_SUITES)})")
     p.add_argument("--ema-decay", type=float, default=None, metavar="D",
                    help="keep an exponential moving average of the trainable weights, decay D per step (e.g. "
                         "0.995: about the last 200 steps); the checkpoint in --out holds the average and "
