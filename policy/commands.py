@@ -50,6 +50,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--batch-size", type=int, default=None, help="override the config's batch size")
     p.add_argument("--holdout-every", type=int, default=None,
                    help="override the held-out split: per task every N-th episode by seed (default 10)")
+    p.add_argument("--window", type=int, default=None, metavar="W",
+                   help="stage 2: the paired-frame window W; the stale frame is o_{t-d} with d ~ U{1..W-1} "
+                        "(default: the config's, 21 as in the paper; a delay past W-1 steps is extrapolation)")
     p.add_argument("--lambda-max", type=float, default=None, metavar="LAMBDA",
                    help="stage 2: override λ_max of L = (1-λ) L_fresh + λ L_stale, in [0, 1] (preset: 0.5)")
     p.add_argument("--waypoint-weight", type=float, default=None, metavar="W",
@@ -226,7 +229,7 @@ def _train(args: argparse.Namespace) -> int:
     names = list(dict.fromkeys(args.config))
     overrides = {k: v for k, v in (("seed", args.seed), ("batch_size", args.batch_size),
                                    ("holdout_every", args.holdout_every), ("lambda_max", args.lambda_max),
-                                   ("ema_decay", args.ema_decay))
+                                   ("ema_decay", args.ema_decay), ("window", args.window))
                  if v is not None}
     if args.ema_extra is not None:
         try:

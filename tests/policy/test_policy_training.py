@@ -360,6 +360,13 @@ def _train_cli_error(tmp_path: Path, capsys, *argv: str) -> str:
     return capsys.readouterr().err
 
 
+def test_train_window_override_reaches_the_config(tmp_path, capsys) -> None:
+    err = _train_cli_error(tmp_path, capsys, "--config", "cloudedge", "--window", "1")
+    assert "window=1 must be >= 2" in err  # TrainConfig's own check: the flag is applied to the config
+    err = _train_cli_error(tmp_path, capsys, "--config", "cloudedge", "--window", "41")
+    assert "no such directory" in err and "must be" not in err  # a valid window fails on the absent demos only
+
+
 @pytest.mark.parametrize("flag", ["--backbone-cameras", "--edge-cameras"])
 def test_train_camera_override_is_validated_before_loading_demos(flag, tmp_path, capsys) -> None:
     err = _train_cli_error(tmp_path, capsys, "--config", "single_path", flag, "agentview,thermal")
