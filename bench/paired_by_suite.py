@@ -52,15 +52,16 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--json", action="store_true", help="print one JSON object")
     args = ap.parse_args(argv)
     a, b = load(args.base, args.method), load(args.other, args.method)
-    from evaluation.compare import EPISODE_FIELDS, host_label, host_warning, mcnemar_exact_p
+    from common.machine import host_label
+    from evaluation.compare import EPISODE_FIELDS, host_warning, mcnemar_exact_p
     from evaluation.grasp import CATEGORIES, CATEGORY_LABELS, classify, first_close_wrong
 
     i_suite, i_task, i_d_max = (EPISODE_FIELDS.index(f) for f in ("suite", "task", "d_max"))
     keys = sorted(set(a) & set(b))
     if not keys:
         raise SystemExit("the two stores share no episode")
-    warning = host_warning({str(args.base): sorted({host_label(a[k]) for k in keys}),
-                            str(args.other): sorted({host_label(b[k]) for k in keys})})
+    warning = host_warning({str(args.base): sorted({host_label(a[k].get("host")) for k in keys}),
+                            str(args.other): sorted({host_label(b[k].get("host")) for k in keys})})
     if warning:
         print(f"warning: {warning}", file=sys.stderr)
     cells: dict[tuple[str, Any], dict[str, int]] = defaultdict(lambda: defaultdict(int))

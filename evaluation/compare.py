@@ -17,6 +17,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from common.machine import NO_HOST, host_label
 from evaluation.errors import EvalConfigError, ResultsStoreError
 from evaluation.store import KEY_FIELDS, RESULTS_FILE, read_records, record_key
 
@@ -142,20 +143,11 @@ def load_head(dirs: Sequence[Path], method: str | None = None) -> dict[EpisodeKe
     return {k: r["success"] for k, r in load_head_records(dirs, method).items()}
 
 
-def host_label(record: dict[str, Any]) -> str:
-    """The kind of host a record ran on: CPU model and the kernels torch picked ("unknown" for
-    records written before `host` was kept)."""
-    host = record.get("host") or {}
-    if not host:
-        return "unknown"
-    return f"{host.get('cpu_model', '?')} ({host.get('cpu_capability', '?')})"
-
-
 def host_warning(hosts: dict[str, list[str]]) -> str | None:
     """A warning when the compared records ran on more than one kind of host: an episode is bit for bit
     reproducible only on one (docs/design-notes.md), so the pairs then mix a head change with a host
     change.  None when every record names the same host (or none names one)."""
-    known = sorted({h for hs in hosts.values() for h in hs if h != "unknown"})
+    known = sorted({h for hs in hosts.values() for h in hs if h != NO_HOST})
     if len(known) < 2:
         return None
     per = "; ".join(f"{name}: {', '.join(hs)}" for name, hs in hosts.items())
@@ -217,7 +209,7 @@ def compare_groups(groups: Sequence[Group], method: str | None = None) -> list[G
         rows.append(GroupComparison(group.name, len(keys), tuple(sum(h[k] for k in keys) for h in heads),
                                     only_base, only_this, z, p, {d: tuple(v) for d, v in per_d.items()}, paired_d,
                                     {s: tuple(per_s[s]) for s in _in_suite_order(per_s)}, paired_s,
-                                    tuple(sorted({host_label(h[k]) for h in head_records for k in keys}))))
+                                    tuple(sorted({host_label(h[k].get("host")) for h in head_records for k in keys}))))
     return rows
 
 

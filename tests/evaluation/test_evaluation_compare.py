@@ -161,16 +161,17 @@ def test_a_head_spread_over_sweeps_is_merged_and_checked(tmp_path: Path) -> None
             parse_group(bad)
 
 
-def _set_host(d: Path, capability: str | None) -> None:
+def _set_host(d: Path, capability: str | None, threads: int = 1) -> None:
     lines = (d / "results.jsonl").read_text().splitlines()
     recs = [json.loads(x) for x in lines]
     for r in recs:
         if capability is not None:
-            r["host"] = {"cpu_capability": capability, "cpu_model": "AMD EPYC", "torch_threads": 1}
+            r["host"] = {"cpu_capability": capability, "cpu_model": "AMD EPYC", "torch_threads": threads}
     (d / "results.jsonl").write_text("".join(json.dumps(r) + "\n" for r in recs))
 
 
 def test_records_from_two_kinds_of_host_are_compared_with_a_warning(tmp_path: Path) -> None:
+    from common.machine import NO_HOST
     from evaluation.compare import comparison_hosts, host_warning
 
     def hosts(*groups: str) -> dict[str, list[str]]:
@@ -182,11 +183,16 @@ def test_records_from_two_kinds_of_host_are_compared_with_a_warning(tmp_path: Pa
     _set_host(c, "AVX2")
     assert host_warning(hosts(str(a), f"c={c}")) is None
     mixed = hosts(str(a), f"b={b}")
-    assert mixed["b"] == ["AMD EPYC (AVX512)"]
+    assert mixed["b"] == ["AMD EPYC (AVX512, 1 torch thread)"]  # common.machine.host_label, as eval report's
     warning = host_warning(mixed)
     assert warning is not None and "2 kinds of host" in warning and "AVX512" in warning
     unknown = _write(tmp_path / "old", [True] * 6)  # records from before `host` was kept
+    assert hosts(str(a), f"old={unknown}")["old"] == [NO_HOST]
     assert host_warning(hosts(str(a), str(unknown))) is None
+    # the torch thread count decides the bits too (the sweep's resume check counts it): another kind of host
+    _set_host(c, "AVX2", threads=2)
+    assert "2 kinds of host" in (host_warning(hosts(str(a), f"c={c}")) or "")
+    _set_host(c, "AVX2")
     # only the compared episodes count: c's extra episodes, run on another host, are not paired with a's
     far = _write(tmp_path / "far", [True] * 2, d_max=40)
     _set_host(far, "AVX512")
