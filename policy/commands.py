@@ -108,7 +108,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                    help="torch CPU threads (default 1: on this shared 2-core box 1 thread ran 2.5-3.5x "
                         "faster per step than 2 under load)")
     p.add_argument("--cache-dir", default=None, help="feature cache root (default $CLOUDEDGE_CACHE or data/cache/policy)")
-    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument("--no-progress", action="store_true",
+                   help="no progress bar: a log line with the step count, rate and ETA every 5 min instead")
     p.add_argument("--json", action="store_true", help="print the training summaries as JSON")
     p.set_defaults(handler=_train)
 

@@ -22,6 +22,7 @@ from typing import Any
 import numpy as np
 import torch
 
+from common.progress_log import ProgressLog
 from common.shutdown import stop_requests
 from policy.backbone import TokenBackbone
 from policy.checkpoint import load_checkpoint, save_checkpoint
@@ -438,6 +439,7 @@ class Trainer:
         self.out_dir.mkdir(parents=True, exist_ok=True)
         bar = tqdm(total=self.cfg.steps, initial=self.step, desc=self.cfg.name, disable=not progress,
                    unit="step", dynamic_ncols=True)
+        lines = None if progress else ProgressLog(logger, f"{self.cfg.name} steps", self.cfg.steps, self.step)
         t_last = time.monotonic()
         with open(log_path, "a") as log, stop_requests() as stop:
             while self.step < self.cfg.steps:
@@ -452,6 +454,8 @@ class Trainer:
                 self.elapsed_s += now - t_last
                 t_last = now
                 bar.update(1)
+                if lines is not None:
+                    lines.update()
                 if self.step % self.cfg.log_every == 0 or self.step == self.cfg.steps:
                     mean = _column_means(self.recent[-self.cfg.log_every:])
                     dual = self.cfg.stage == "dualpath"

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import logging
 import os
 import shutil
 import signal
@@ -132,14 +133,17 @@ def test_cache_build_error_stops_the_episodes_not_started(synthetic_demos, tmp_p
     assert len(calls) <= 4, calls
 
 
-def test_train_two_steps_then_resume_equals_straight_run(data, tmp_path) -> None:
+def test_train_two_steps_then_resume_equals_straight_run(data, tmp_path, caplog) -> None:
     cfg2 = dataclasses.replace(preset("single_path"), steps=2, **STEPS)
     cfg4 = dataclasses.replace(cfg2, steps=4)
     Trainer(cfg2, data, tmp_path / "a").run(progress=False)
     resumed = Trainer(cfg4, data, tmp_path / "a")
     resumed.load_state()
     assert resumed.step == 2
-    resumed.run(progress=False)
+    with caplog.at_level(logging.INFO, logger="policy.training"):
+        resumed.run(progress=False)
+    # without a bar, progress goes to the log (common.progress_log; always a line at the last step)
+    assert "single_path steps: 4/4 (100.0 %), 2 this run" in caplog.text
     Trainer(cfg4, data, tmp_path / "b").run(progress=False)
     assert_same_checkpoint_weights(tmp_path / "a", tmp_path / "b", ("",))
     log = [json.loads(line) for line in (tmp_path / "a/train_log.jsonl").read_text().splitlines()]
