@@ -29,6 +29,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     register_runtime_report(sub)
     from evaluation.dagger_commands import register_dagger
     register_dagger(sub)
+    from evaluation.drift_commands import register_drift
+    register_drift(sub)
 
 
 def _register_sweep(sub: argparse._SubParsersAction) -> None:
@@ -61,6 +63,11 @@ def _register_sweep(sub: argparse._SubParsersAction) -> None:
                         f"`age` steps ago weighs M**age in the executed action (default {DEFAULT_ENSEMBLE_DECAY:g}; "
                         "docs/results.md)")
     p.add_argument("--max-steps", type=int, default=None, help="cap episode length (smoke runs)")
+    p.add_argument("--drift", action="store_true",
+                   help="also measure closed-loop drift: each vision-head record gets D_h, D_a and kappa of its "
+                        "stale queries against the plan from the current frame's feature, on the policy's own "
+                        "states (one more head pass per step; outcomes unchanged; `cloudedge eval drift` "
+                        "summarises; episodes already in OUT are not re-run)")
     p.add_argument("--workers", type=int, default=2, help="rollout processes (0 = in this process; default 2)")
     p.add_argument("--envs-per-worker", type=int, default=6, help="episodes stepped together per worker (default 6)")
     p.add_argument("--out", default=None, help="results dir (default runs/eval/<preset>)")
@@ -183,7 +190,7 @@ def _sweep(args: argparse.Namespace) -> int:
                           d_max=d_max,
                           episodes_per_task=args.episodes or pre.episodes_per_task,
                           tasks_per_suite=args.tasks_per_suite, max_steps=args.max_steps, workers=args.workers,
-                          envs_per_worker=args.envs_per_worker)
+                          envs_per_worker=args.envs_per_worker, drift=args.drift)
         out = Path(args.out or f"runs/eval/{name}")
         t0 = time.monotonic()
         result = run_sweep(cfg, out, progress=not args.no_progress)

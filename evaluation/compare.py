@@ -88,19 +88,25 @@ def parse_group(text: str) -> Group:
     return Group(name.strip() if sep else text, tuple(tuple(Path(d.strip()) for d in h) for h in parts))
 
 
+def choose_method(methods: Iterable[str], method: str | None, where: str) -> str:
+    """`method` if `where` holds it, else the only method there; EvalConfigError naming the choices."""
+    names = sorted(set(methods))
+    if method is None:
+        if len(names) != 1:
+            raise EvalConfigError(f"{where} holds methods {names}; pass --method (one of them)")
+        return names[0]
+    if method not in names:
+        raise EvalConfigError(f"--method {method!r} is not in {where}; valid: {', '.join(names)}")
+    return method
+
+
 def _method_records(results_dir: Path, method: str | None) -> list[dict[str, Any]]:
     """The records of one method in a results dir (the only method there, or `method`)."""
     path = Path(results_dir) / RESULTS_FILE
     if not path.is_file():
         raise ResultsStoreError(f"{path}: no results file (run `cloudedge eval sweep --out {results_dir}`)")
     records = list(read_records(path))
-    methods = sorted({r["method"] for r in records})
-    if method is None:
-        if len(methods) != 1:
-            raise EvalConfigError(f"{results_dir} holds methods {methods}; pass --method (one of them)")
-        method = methods[0]
-    elif method not in methods:
-        raise EvalConfigError(f"--method {method!r} is not in {results_dir}; valid: {', '.join(methods)}")
+    method = choose_method({r["method"] for r in records}, method, str(results_dir))
     chosen = [r for r in records if r["method"] == method]
     for r in chosen:
         if not isinstance(r.get("success"), bool):

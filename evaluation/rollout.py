@@ -204,15 +204,25 @@ class PolicyRunner:
     @torch.inference_mode()
     def act(self, h: np.ndarray, z: Sequence[np.ndarray] | None, proprio: Sequence[np.ndarray]) -> np.ndarray:
         """Head: (B, T, A) denormalised action chunks in the env's [-1, 1] units."""
+        return self.executed(self.head_outputs(h, z, proprio))
+
+    @torch.inference_mode()
+    def head_outputs(self, h: np.ndarray, z: Sequence[np.ndarray] | None, proprio: Sequence[np.ndarray]
+                     ) -> np.ndarray:
+        """Head: (B, T, A) chunks in the model's normalised action units (what the L1 losses and the
+        offline D_a read); `executed` turns them into `act`'s chunks."""
         ht = torch.from_numpy(np.asarray(h, np.float32))
         if self.cfg.head == "single":
-            out = in_blocks(self.model.act, ht, rows=self.block_rows)
-        else:
-            zt = torch.from_numpy(np.stack(z)) if z is not None and self.edge is not None else None
-            p = (self.model.normalize_proprio(torch.from_numpy(np.stack(proprio).astype(np.float32)))
-                 if self.cfg.edge_proprio else None)
-            out = in_blocks(self.model.act, ht, zt, p, rows=self.block_rows)
-        return self.model.output_actions(out).numpy()
+            return in_blocks(self.model.act, ht, rows=self.block_rows).numpy()
+        zt = torch.from_numpy(np.stack(z)) if z is not None and self.edge is not None else None
+        p = (self.model.normalize_proprio(torch.from_numpy(np.stack(proprio).astype(np.float32)))
+             if self.cfg.edge_proprio else None)
+        return in_blocks(self.model.act, ht, zt, p, rows=self.block_rows).numpy()
+
+    @torch.inference_mode()
+    def executed(self, normalised: np.ndarray) -> np.ndarray:
+        """Normalised head outputs → the executed chunks (denormalised; the gripper as configured)."""
+        return self.model.output_actions(torch.from_numpy(normalised)).numpy()
 
 
 class FrameHistory:
@@ -263,6 +273,43 @@ class ReplanStats:
                 "command": mean(self.command)}
 
 
+@dataclass
+class DriftStats:
+    """Closed-loop drift: at each query of a vision-head episode whose cloud feature is stale (source
+    frame before t), the stale plan against the plan the head makes from the current frame's feature,
+    with the same z_t and proprio. D_h = 1 − cos(h_{t−k}, h_t) and D_a = mean |â_stale − â_fresh| over
+    the chunk, in the model's normalised action units: policy.offline_eval's definitions, on the states
+    the policy itself visits instead of demo states. Sums over the episode's stale queries."""
+
+    n: int = 0
+    d_h: float = 0.0
+    d_a: float = 0.0
+    d_a_first: float = 0.0  # the first action of the chunk only: the one a vision head executes
+    k: int = 0  # sum of the stale queries' offsets
+
+    def add(self, k: int, h_stale: np.ndarray, h_fresh: np.ndarray, a_stale: np.ndarray,
+            a_fresh: np.ndarray) -> None:
+        u, v = np.asarray(h_stale, np.float64).ravel(), np.asarray(h_fresh, np.float64).ravel()
+        cos = float(u @ v / max(np.linalg.norm(u) * np.linalg.norm(v), 1e-12))
+        diff = np.abs(np.asarray(a_stale, np.float64) - np.asarray(a_fresh, np.float64))
+        self.n += 1
+        self.k += int(k)
+        self.d_h += 1.0 - cos
+        self.d_a += float(diff.mean())
+        self.d_a_first += float(diff[0].mean())
+
+    def summary(self) -> dict[str, Any]:
+        """Per stale query means (None without one) and κ = D_a / D_h (offline_eval's ratio of means)."""
+        if not self.n:
+            return {"n": 0, "mean_k": None, "d_h": None, "d_a": None, "d_a_first": None, "kappa": None}
+        d_h, d_a = self.d_h / self.n, self.d_a / self.n
+        return {"n": self.n, "mean_k": round(self.k / self.n, 4), "d_h": round(d_h, 7), "d_a": round(d_a, 7),
+                "d_a_first": round(self.d_a_first / self.n, 7), "kappa": round(d_a / (d_h + DRIFT_EPS), 5)}
+
+
+DRIFT_EPS = 1e-6  # policy.offline_eval.EPS
+
+
 @dataclass(eq=False)  # identity semantics: slots are compared with `is`, never by value
 class _Slot:
     job: EpisodeJob
@@ -280,6 +327,7 @@ class _Slot:
     trace: list[dict[str, Any]] | None = None
     replan: ReplanStats = field(default_factory=ReplanStats)
     past: list[tuple[int, np.ndarray]] = field(default_factory=list)  # temporal ensembling: (t predicted, chunk)
+    drift: DriftStats | None = None  # closed-loop drift (run_episodes(drift=True), vision heads only)
 
 
 def ensemble_action(past: Sequence[tuple[int, np.ndarray]], t: int, decay: float) -> np.ndarray:
@@ -450,13 +498,23 @@ class EnvPool:
         self.close()
 
 
+def measures_drift(spec: MethodSpec) -> bool:
+    """Whether `run_episodes(drift=True)` measures this method's drift: vision heads whose cloud feature
+    depends on its frame alone (the feature a fresher frame would have given is then defined)."""
+    return spec.mode == "vision" and spec.backbone_proprio == "frame"
+
+
 def run_episodes(runner: PolicyRunner, jobs: Iterable[EpisodeJob], pool: EnvPool, n_envs: int = 8,
-                 max_steps: int | None = None, trace: bool = False) -> Iterator[dict[str, Any]]:
+                 max_steps: int | None = None, trace: bool = False, drift: bool = False) -> Iterator[dict[str, Any]]:
     """Roll out `jobs` with `runner`, n_envs at a time; yields one record per finished episode.
     `max_steps` caps every episode below its task's limit (tests, smoke runs).  With `trace`, each
     record carries per-query steps {t, k, src, h, z, proprio, chunk, action (executed), frame, frame_t}
-    for verification."""
+    for verification.  With `drift`, a vision head's records carry `drift` (DriftStats.summary): one more
+    head pass per stale query, and the current frame's h computed when it is not yet memoised (the same
+    rows the later lookup reads, so with fixed blocks every episode is the one run without it, bit
+    for bit); other methods' records are unchanged."""
     spec = runner.spec
+    drift = drift and measures_drift(spec)
     pending = iter(jobs)
     slots: list[_Slot] = []
 
@@ -466,7 +524,7 @@ def run_episodes(runner: PolicyRunner, jobs: Iterable[EpisodeJob], pool: EnvPool
         slot = _Slot(job, env, DelaySampler(job.d_max, episode_rng(job.seed, job.task, job.d_max, job.episode)),
                      FrameHistory(job.d_max), env.instruction,
                      env.max_steps if max_steps is None else min(env.max_steps, max_steps),
-                     trace=[] if trace else None)
+                     trace=[] if trace else None, drift=DriftStats() if drift else None)
         slot.history.push(0, obs)
         return slot
 
@@ -516,6 +574,8 @@ def run_episodes(runner: PolicyRunner, jobs: Iterable[EpisodeJob], pool: EnvPool
                    "replan": s.replan.summary(),  # absent in records made before the 16th session
                    "ensemble_decay": spec.ensemble_decay,  # ditto (absent = 0, no ensembling)
                    "gripper_output": runner.cfg.gripper_output}  # absent before the 19th session = continuous
+            if s.drift is not None:
+                rec["drift"] = s.drift.summary()
             if s.trace is not None:  # frames as plain dicts of what was read: a trace outlives the env
                 frozen: dict[int, dict[str, np.ndarray]] = {}
                 originals = [q[key] for q in s.trace for key in ("frame", "frame_t")]  # ids stay unique
@@ -544,6 +604,9 @@ def _answer(runner: PolicyRunner, queries: list[tuple[_Slot, int, int]]) -> None
     # backbone: h_{src} (memoised when it depends on the frame alone)
     current = spec.backbone_proprio == "current"
     todo = [(s, src) for s, _, src in queries if current or src not in s.history.h]
+    # drift: the current frame's h too (memoised: frame t is a later query's source, looked up then)
+    todo += [(s, s.t) for s, _, src in queries
+             if s.drift is not None and src != s.t and s.t not in s.history.h]
     fresh: dict[int, np.ndarray] = {}
     if todo:
         hs = runner.encode([s.history.feats[src][0] for s, src in todo], [runner.lang(s.instruction) for s, _ in todo],
@@ -556,7 +619,17 @@ def _answer(runner: PolicyRunner, queries: list[tuple[_Slot, int, int]]) -> None
     h_batch = np.stack([fresh[id(s)] if current else s.history.h[src] for s, _, src in queries])
     z = [s.history.feats[s.t][1] for s, _, _ in queries] if vision else None
     proprio = [s.history.obs[s.t]["proprio"] for s, _, _ in queries]
-    chunks = runner.act(h_batch, z, proprio)
+    outs = runner.head_outputs(h_batch, z, proprio)
+    chunks = runner.executed(outs)
+    stale = [i for i, (s, _, src) in enumerate(queries) if s.drift is not None and src != s.t]
+    if stale:
+        assert z is not None
+        outs_now = runner.head_outputs(np.stack([queries[i][0].history.h[queries[i][0].t] for i in stale]),
+                                       [z[i] for i in stale], [proprio[i] for i in stale])
+        for j, i in enumerate(stale):
+            s, k, _ = queries[i]
+            assert s.drift is not None
+            s.drift.add(k, h_batch[i], s.history.h[s.t], outs[i], outs_now[j])
     for i, (s, k, src) in enumerate(queries):
         if s.chunk is not None and s.chunk_pos < len(s.chunk):
             s.replan.add(s.chunk[s.chunk_pos], chunks[i][0])

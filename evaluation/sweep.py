@@ -45,6 +45,7 @@ class SweepConfig:
     workers: int = 2  # rollout processes (0 = in this process)
     envs_per_worker: int = 6  # episodes stepped in lock-step per worker (batched model passes)
     group_size: int = 12  # episodes handed to a worker at a time (load balancing granularity)
+    drift: bool = False  # vision heads' records carry closed-loop drift (evaluation.rollout.DriftStats)
 
     def __post_init__(self) -> None:
         if not self.methods:
@@ -70,7 +71,7 @@ class SweepConfig:
         return {"methods": [m.to_dict() for m in self.methods], "suites": list(self.suites),
                 "d_max": list(self.d_max), "episodes_per_task": self.episodes_per_task,
                 "tasks_per_suite": self.tasks_per_suite, "max_steps": self.max_steps, "workers": self.workers,
-                "envs_per_worker": self.envs_per_worker}
+                "envs_per_worker": self.envs_per_worker, "drift": self.drift}
 
 
 def plan(cfg: SweepConfig) -> list[tuple[MethodSpec, EpisodeJob]]:
@@ -228,7 +229,8 @@ def _run_inline(groups: list[tuple[MethodSpec, list[EpisodeJob]]], cfg: SweepCon
                 if m.name not in runners:
                     runners.clear()
                     runners[m.name] = PolicyRunner(m)
-                for rec in run_episodes(runners[m.name], jobs, pool, cfg.envs_per_worker, cfg.max_steps):
+                for rec in run_episodes(runners[m.name], jobs, pool, cfg.envs_per_worker, cfg.max_steps,
+                                        drift=cfg.drift):
                     record(rec)
     finally:
         torch.set_num_threads(threads)
@@ -311,7 +313,7 @@ def _run_workers(groups: list[tuple[MethodSpec, list[EpisodeJob]]], cfg: SweepCo
         if pending and not errors:
             m, jobs = pending.pop(0)
             w.send({"cmd": "run", "method": m.to_dict(), "jobs": [j.to_dict() for j in jobs],
-                    "n_envs": cfg.envs_per_worker, "max_steps": cfg.max_steps})
+                    "n_envs": cfg.envs_per_worker, "max_steps": cfg.max_steps, "drift": cfg.drift})
             w.busy = True
         else:
             w.busy = False

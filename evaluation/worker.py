@@ -1,7 +1,7 @@
 """Rollout worker process: `python -m evaluation.worker`, spoken to in JSON lines.
 
 stdin  ← {"cmd": "run", "method": MethodSpec dict, "jobs": [EpisodeJob dict...], "n_envs": int,
-          "max_steps": int | null}  or  {"cmd": "quit"}
+          "max_steps": int | null, "drift": bool (absent = false)}  or  {"cmd": "quit"}
 stdout → {"type": "ready"} once, {"type": "result", "record": {...}} per finished episode,
          {"type": "idle"} after each run, {"type": "error", "message": str} on a failed run.
 The protocol owns the original stdout; anything else the process prints goes to stderr.  Each
@@ -78,7 +78,7 @@ def main() -> int:
                     runners[key] = PolicyRunner(spec)
                 jobs = [EpisodeJob(**j) for j in msg["jobs"]]
                 for rec in run_episodes(runners[key], jobs, pool, n_envs=int(msg["n_envs"]),
-                                        max_steps=msg.get("max_steps")):
+                                        max_steps=msg.get("max_steps"), drift=bool(msg.get("drift", False))):
                     send({"type": "result", "record": rec})
             except Exception as exc:  # report, then stay available: the parent decides
                 logger.exception("run failed")

@@ -271,3 +271,57 @@ def test_the_sweep_executes_the_temporal_ensemble(tiny_checkpoints) -> None:
     assert all(np.array_equal(q["action"], q["chunk"][0]) for q in plain["trace"]) and plain["ensemble_decay"] == 0.0
     with pytest.raises(EvalConfigError, match=r"ensemble_decay=1.5 must lie in \[0, 1\]"):
         MethodSpec("x", "ck", "vision", ensemble_decay=1.5)
+
+
+def test_closed_loop_drift_is_measured_on_the_episode_it_leaves_unchanged(tiny_checkpoints,
+                                                                           one_torch_thread) -> None:
+    """`drift=True`: D_h, D_a of each stale query against the plan from the current frame's feature
+    (same z_t and proprio), and the episode is the one run without it, bit for bit."""
+    spec = MethodSpec("ce", str(tiny_checkpoints["cloudedge"]), "vision")
+    runner = PolicyRunner(spec)
+    jobs = [EpisodeJob("pilot", TASK, 4, 0, e) for e in range(2)] + [EpisodeJob("pilot", TASK, 0, 0, 0)]
+    with EnvPool() as pool:
+        plain = {(r["d_max"], r["episode"]): r for r in run_episodes(runner, jobs, pool, n_envs=3, max_steps=8,
+                                                                      trace=True)}
+        measured = {(r["d_max"], r["episode"]): r for r in run_episodes(runner, jobs, pool, n_envs=3, max_steps=8,
+                                                                         trace=True, drift=True)}
+    lang = runner.lang("put the toy bear into the box")
+    for key, rec in measured.items():
+        assert "drift" not in plain[key]
+        for q, r in zip(rec["trace"], plain[key]["trace"], strict=True):
+            assert np.array_equal(q["h"], r["h"]) and np.array_equal(q["chunk"], r["chunk"]), (key, q["t"])
+        want = {"n": 0, "d_h": 0.0, "d_a": 0.0, "d_a_first": 0.0, "k": 0}
+        for q in rec["trace"]:
+            if q["src"] == q["t"]:
+                continue
+            tokens = runner.frame_features([q["frame_t"]])[0][0]
+            h_now = runner.encode([tokens], [lang], [q["frame_t"]["proprio"]])
+            a_stale = runner.head_outputs(q["h"][None], [q["z"]], [q["proprio"]])[0]
+            a_now = runner.head_outputs(h_now, [q["z"]], [q["proprio"]])[0]
+            u, v = q["h"].ravel().astype(np.float64), h_now[0].ravel().astype(np.float64)
+            want["n"] += 1
+            want["k"] += q["k"]
+            want["d_h"] += 1.0 - u @ v / (np.linalg.norm(u) * np.linalg.norm(v))
+            want["d_a"] += float(np.abs(a_stale - a_now).mean())
+            want["d_a_first"] += float(np.abs(a_stale[0] - a_now[0]).mean())
+        got = rec["drift"]
+        assert got["n"] == want["n"]
+        if key[0] == 0:  # synchronous: nothing is stale
+            assert got == {"n": 0, "mean_k": None, "d_h": None, "d_a": None, "d_a_first": None, "kappa": None}
+            continue
+        assert want["n"] == 7 and got["mean_k"] == pytest.approx(want["k"] / 7, abs=1e-4)
+        for name in ("d_h", "d_a", "d_a_first"):
+            assert got[name] == pytest.approx(want[name] / 7, rel=1e-4, abs=1e-6), name
+        assert got["d_a"] > 0 and got["kappa"] == pytest.approx(got["d_a"] / (got["d_h"] + 1e-6), rel=1e-3)
+
+
+def test_drift_is_measured_for_vision_heads_only(tiny_checkpoints) -> None:
+    from evaluation.rollout import measures_drift
+
+    runner = PolicyRunner(MethodSpec("sp", str(tiny_checkpoints["single_path"]), "chunk", exec_horizon=4))
+    with EnvPool() as pool:
+        rec = next(run_episodes(runner, [EpisodeJob("pilot", TASK, 4, 0, 0)], pool, n_envs=1, max_steps=5,
+                                drift=True))
+    assert "drift" not in rec
+    assert not measures_drift(MethodSpec("v", "x", "chunk", exec_horizon=1, backbone_proprio="current"))
+    assert measures_drift(MethodSpec("ce", "x", "vision"))
