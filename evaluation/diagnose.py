@@ -109,8 +109,19 @@ def diagnose(checkpoints: Sequence[Path], data: Any, states_per_task: int = 8,
         drift = chunk_drift(Path(ck), data, np.concatenate(list(states.values())), delays)
         models.append({"checkpoint": str(ck), "name": name, "per_task": per_task, "mean": agg,
                        "chunk_drift": {str(d): v.tolist() for d, v in drift.items()}})
+    for m, label in zip(models, unique_labels([(m["name"], m["checkpoint"]) for m in models])):
+        m["name"] = label
     return {"delays": list(delays), "tasks": list(states), "states_per_task": states_per_task,
             "states": int(sum(len(v) for v in states.values())), "current_proprio": True, "models": models}
+
+
+def unique_labels(models: Sequence[tuple[str | None, str]]) -> list[str]:
+    """Column and legend labels for (preset name, checkpoint dir) pairs: the preset name, or where two
+    checkpoints share one (two seeds of a recipe, a candidate beside its shipped head), "name (dir)";
+    the checkpoint path where even that repeats."""
+    names = [n or Path(c).name for n, c in models]
+    labels = [n if names.count(n) == 1 else f"{n} ({Path(c).name})" for n, (_, c) in zip(names, models)]
+    return [lab if labels.count(lab) == 1 else c for lab, (_, c) in zip(labels, models)]
 
 
 def _zero(x: float) -> float:

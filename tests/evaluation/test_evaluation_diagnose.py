@@ -54,3 +54,13 @@ def test_hand_made_models(tiny_checkpoints, data, tmp_path) -> None:
     assert np.allclose(res["models"][0]["chunk_drift"]["3"], 0.0)
     assert "D_h" in table_markdown(res)
     assert {p.name for p in plot_diagnostics(res, tmp_path / "fig", d_ref=3)} >= {"diag_curves.png", "diag_chunk_drift.png"}
+
+
+def test_two_checkpoints_of_one_preset_get_distinct_labels() -> None:
+    from evaluation.diagnose import unique_labels
+
+    assert unique_labels([("single_path", "checkpoints/single_path"), ("ce", "checkpoints/cloudedge")]) == [
+        "single_path", "ce"]
+    assert unique_labels([("ce", "checkpoints/cloudedge"), ("ce", "checkpoints/candidates/w41")]) == [
+        "ce (cloudedge)", "ce (w41)"]
+    assert unique_labels([("ce", "a/x"), ("ce", "b/x"), (None, "c/y")]) == ["a/x", "b/x", "y"]
