@@ -12,7 +12,7 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
-from evaluation.compare import choose_method
+from evaluation.compare import choose_method, parse_group
 from evaluation.diagnose import mean_ci95
 from evaluation.errors import EvalConfigError, ResultsStoreError
 from evaluation.store import RESULTS_FILE, read_records
@@ -41,12 +41,14 @@ class DriftRow:
 
 
 def parse_head(text: str) -> tuple[str, tuple[Path, ...]]:
-    """`DIR` or `NAME=DIR[+DIR...]` → (name, dirs)."""
-    name, sep, rest = text.partition("=")
-    dirs = tuple(Path(d.strip()) for d in (rest if sep else text).split("+") if d.strip())
-    if not dirs or (sep and not name.strip()):
+    """`DIR` or `NAME=DIR[+DIR...]` → (name, dirs): `eval compare`'s group syntax, one head only."""
+    try:
+        group = parse_group(text)
+    except EvalConfigError:
+        group = None
+    if group is None or len(group.heads) != 1:
         raise EvalConfigError(f"{text!r}: expected DIR or NAME=DIR[+DIR...]")
-    return (name.strip() if sep else text), dirs
+    return group.name, group.heads[0]
 
 
 def head_records(dirs: Sequence[Path], method: str | None) -> list[dict[str, Any]]:

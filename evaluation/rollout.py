@@ -273,6 +273,9 @@ class ReplanStats:
                 "command": mean(self.command)}
 
 
+DRIFT_EPS = 1e-6  # policy.offline_eval.EPS
+
+
 @dataclass
 class DriftStats:
     """Closed-loop drift: at each query of a vision-head episode whose cloud feature is stale (source
@@ -305,9 +308,6 @@ class DriftStats:
         d_h, d_a = self.d_h / self.n, self.d_a / self.n
         return {"n": self.n, "mean_k": round(self.k / self.n, 4), "d_h": round(d_h, 7), "d_a": round(d_a, 7),
                 "d_a_first": round(self.d_a_first / self.n, 7), "kappa": round(d_a / (d_h + DRIFT_EPS), 5)}
-
-
-DRIFT_EPS = 1e-6  # policy.offline_eval.EPS
 
 
 @dataclass(eq=False)  # identity semantics: slots are compared with `is`, never by value
