@@ -66,7 +66,8 @@ def _register_sweep(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--drift", action="store_true",
                    help="also measure closed-loop drift: each vision-head record gets D_h, D_a and kappa of its "
                         "stale queries against the plan from the current frame's feature, on the policy's own "
-                        "states (one more head pass per step; outcomes unchanged; `cloudedge eval drift` "
+                        "states (one more head pass per stale query, plus a backbone pass for a current frame not yet "
+                        "encoded; outcomes unchanged; `cloudedge eval drift` "
                         "summarises; episodes already in OUT are not re-run)")
     p.add_argument("--workers", type=int, default=2, help="rollout processes (0 = in this process; default 2)")
     p.add_argument("--envs-per-worker", type=int, default=6, help="episodes stepped together per worker (default 6)")

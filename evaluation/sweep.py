@@ -92,6 +92,14 @@ def plan(cfg: SweepConfig) -> list[tuple[MethodSpec, EpisodeJob]]:
     return out
 
 
+def step_limit(cfg: SweepConfig, task_id: str) -> int:
+    """The most control steps an episode of `task_id` can take: the task's limit, capped by `cfg.max_steps`."""
+    from sim.tasks import get_task
+
+    limit = get_task(task_id).max_steps
+    return limit if cfg.max_steps is None else min(limit, cfg.max_steps)
+
+
 def _key(m: MethodSpec, j: EpisodeJob) -> tuple[str, str, str, int, int, int]:
     return (m.name, j.suite, j.task, j.d_max, j.seed, j.episode)
 
@@ -132,8 +140,10 @@ def run_sweep(cfg: SweepConfig, out_dir: Path, progress: bool = True,
         logger.info("sweep: %d episodes planned, %d already stored, %d to run", len(all_jobs), skipped, len(todo))
         bar = tqdm(total=len(all_jobs), initial=skipped, desc="sweep", unit="ep", disable=not progress,
                    dynamic_ncols=True, file=sys.stderr)
-        # without the bar (--no-progress, a nohup'd sweep), a log line every few minutes instead
-        lines = None if progress else ProgressLog(logger, "sweep", len(all_jobs), skipped)
+        # without the bar (--no-progress, a nohup'd sweep), a log line every few minutes instead, its
+        # ETA weighted by step limits: the long suite's 500-step episodes run first
+        lines = None if progress else ProgressLog(logger, "sweep", len(all_jobs), skipped,
+                                                  work_left=float(sum(step_limit(cfg, j.task) for _, j in todo)))
         done = 0
         steps = 0
 
@@ -144,7 +154,7 @@ def run_sweep(cfg: SweepConfig, out_dir: Path, progress: bool = True,
             steps += int(rec["steps"])
             bar.update(1)
             if lines is not None:
-                lines.update()
+                lines.update(work=float(step_limit(cfg, rec["task"])))
             bar.set_postfix(method=rec["method"], d=rec["d_max"], steps_s=f"{steps / max(1e-9, time.monotonic() - t0):.0f}")
             if on_record is not None:
                 on_record(rec)

@@ -41,3 +41,21 @@ def test_bad_arguments_and_durations() -> None:
         ProgressLog(logging.getLogger("x"), "x", total=3, interval_s=0)
     assert ([format_duration(s) for s in (42, 62, 420, 2830, 7500)]
             == ["42 s", "1 min 02 s", "7 min 00 s", "47 min", "2 h 05 min"])
+
+
+def test_eta_by_work_divides_the_work_left_by_this_runs_rate_of_work() -> None:
+    clock = _Clock()
+    # 4 items: two large (500 each) done first, two small (250 each) left
+    log = ProgressLog(logging.getLogger("test.progress"), "sweep", total=4, interval_s=1, clock=clock,
+                      work_left=1500.0)
+    clock.t += 100
+    line = log.update(work=500.0)  # 500 work per 100 s; 1000 left → 200 s (a count-rate ETA says 300 s)
+    assert line == "sweep: 1/4 (25.0 %), 1 this run at 0.6 per min, ETA ~ 3 min 20 s at this rate of work"
+    clock.t += 100
+    assert log.update(work=500.0).endswith("ETA ~ 1 min 40 s at this rate of work")  # 500 left at 5 per s
+    with pytest.raises(ValueError, match="work"):
+        log.update()  # a weighted log needs each item's work
+    with pytest.raises(ValueError, match="work"):
+        ProgressLog(logging.getLogger("x"), "x", total=3).update(work=1.0)
+    with pytest.raises(ValueError, match="work_left"):
+        ProgressLog(logging.getLogger("x"), "x", total=3, work_left=-1.0)
