@@ -15,7 +15,8 @@ Presets (`cloudedge train --config NAME`):
   cloudedge_edge_proprio `cloudedge` plus current proprio fed to the edge head (not in the paper)
   cloudedge_tail         `cloudedge` with the edge encoder's last block fine-tuned (not in the paper)
   single_path_ground     `single_path` plus the grounding auxiliary on rendered reset scenes (not in the paper)
-  cloudedge_tail_ground  `cloudedge_tail` on a `single_path_ground` backbone, with the auxiliary kept
+  cloudedge_tail_ground  `cloudedge_tail` on a `single_path_ground` backbone, with the auxiliary kept and
+                         the paired-frame window widened to W = 41 (the shipped stage 2)
   single_path_spatial    `single_path` plus the trainable spatial-keypoint image pathway (policy/spatial.py)
   cloudedge_spatial      `cloudedge` on a `single_path_spatial` backbone
 """
@@ -286,6 +287,9 @@ GROUNDING_WEIGHT = 0.5  # the *_ground presets' TrainConfig.grounding_weight
 # episodes (docs/training.md, "The variant's full sweep"); --grounding-suites spatial,object,goal is
 # the first candidate's recipe
 SHIPPED_GROUNDING_SUITES = ("object", "goal")
+# cloudedge_tail_ground's paired-frame window: d ~ U{1..40}, twice the paper's W = 21 (TrainConfig.window's
+# default, which every other preset keeps); the far end of the delay curve is where it gained
+SHIPPED_WINDOW = 41
 # The stage 1 shipped until the thirty-first session (checkpoints/single_path then): the stage-2 presets
 # below start from it, so they reproduce the committed heads trained from it (the ablations' checkpoints/
 # ablate_*, checkpoints/previous/cloudedge_s17 and cloudedge_s27)
@@ -321,14 +325,17 @@ PRESETS: dict[str, TrainConfig] = {
     # not in the paper: the grounding auxiliary on rendered reset scenes (policy/grounding.py), in stage 1
     # and, from that stage 1, in the edge-tail stage 2.  The shipped recipe since the thirty-second
     # session: single_path_ground → checkpoints/single_path, then cloudedge_tail_ground from it →
-    # checkpoints/cloudedge (docs/training.md, "The variant's full sweep")
+    # checkpoints/cloudedge (docs/training.md, "The variant's full sweep").  Since the thirty-fifth
+    # session its paired-frame window is W = 41 (d ~ U{1..40}) instead of the paper's 21: 409 against
+    # 294 of the full sweep's 1920 paired episodes (docs/training.md, "A wider paired-frame window");
+    # the W = 21 head it replaced, checkpoints/previous/cloudedge_s32, is this preset with --window 21
     "single_path_ground": TrainConfig(name="single_path_ground", stage="single",
                                       model=dataclasses.replace(_SINGLE, grounding_aux=True), steps=3000,
                                       grounding_weight=GROUNDING_WEIGHT, grounding_suites=SHIPPED_GROUNDING_SUITES),
     "cloudedge_tail_ground": TrainConfig(name="cloudedge_tail_ground", stage="dualpath",
                                          model=dataclasses.replace(_CLOUDEDGE, edge_feature="map16",
                                                                    edge_tail_blocks=1, grounding_aux=True),
-                                         init_from="checkpoints/single_path", steps=2000,
+                                         init_from="checkpoints/single_path", steps=2000, window=SHIPPED_WINDOW,
                                          ema_decay=SHIPPED_EMA_DECAY, grounding_weight=GROUNDING_WEIGHT,
                                          grounding_suites=SHIPPED_GROUNDING_SUITES),
     "single_path_spatial": TrainConfig(name="single_path_spatial", stage="single",
