@@ -52,7 +52,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                    help="override the held-out split: per task every N-th episode by seed (default 10)")
     p.add_argument("--window", type=int, default=None, metavar="W",
                    help="stage 2: the paired-frame window W; the stale frame is o_{t-d} with d ~ U{1..W-1} "
-                        "(default: the config's, 21 as in the paper; a delay past W-1 steps is extrapolation)")
+                        "(default: the config's: 21 as in the paper, 41 for the shipped cloudedge_tail_ground; a delay "
+                        "past W-1 steps is extrapolation)")
     p.add_argument("--lambda-max", type=float, default=None, metavar="LAMBDA",
                    help="stage 2: override λ_max of L = (1-λ) L_fresh + λ L_stale, in [0, 1] (preset: 0.5)")
     p.add_argument("--waypoint-weight", type=float, default=None, metavar="W",

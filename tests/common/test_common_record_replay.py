@@ -249,7 +249,10 @@ def test_recorder_subprocess_sigterm_finishes_and_sigkill_recovers(tmp_path: Pat
             # a sample still on its way then never arrives (a fixed pause was a guess that load can beat)
             assert _wait(lambda: _written(status) == len(sent)), (len(sent), status.read_text()[-500:])
             proc.send_signal(signal.SIGTERM)
-            out, _ = proc.communicate(timeout=30)
+            try:
+                out, _ = proc.communicate(timeout=30)
+            except subprocess.TimeoutExpired:  # once under a loaded VM (thirty-fifth session): say where it was
+                pytest.fail(f"recorder still running 30 s after SIGTERM; its stderr ends: {status.read_text()[-1500:]}")
     finally:
         if proc.poll() is None:
             proc.kill()
