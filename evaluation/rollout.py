@@ -33,6 +33,7 @@ from evaluation.methods import MethodSpec
 from evaluation.weights_id import checkpoint_id
 from policy.efficientnet_lite import trunk_tokens
 from policy.inference import edge_embedding, edge_trunk_strides
+from policy.offline_eval import EPS as DRIFT_EPS  # κ's ε, as the demo-state diagnostics use it
 from sim.env import OBS_IMAGE_KEYS  # the camera keys a CameraFrame can render
 
 logger = logging.getLogger(__name__)
@@ -271,9 +272,6 @@ class ReplanStats:
         return {"n": self.n, "position": mean(self.position), "rotation": mean(self.rotation),
                 "gripper": mean(self.gripper), "gripper_flips": self.gripper_flips,
                 "command": mean(self.command)}
-
-
-DRIFT_EPS = 1e-6  # policy.offline_eval.EPS
 
 
 @dataclass
