@@ -12,9 +12,11 @@ carry them) it re-runs the episode on the evaluator (`evaluation.rollout.run_epi
 
 Usage: .venv/bin/python bench/trace_episode.py --ckpt checkpoints/candidates/cloudedge_dartg \\
            [--d-max 0] [--every 6] [--json OUT.json] spatial/pick_cube_right_of_bowl_onto_plate:0:2 ...
-A batch of one env is not the sweep's batch of several, so a borderline episode can come out
-differently from its sweep record (the evaluator is reproducible for a fixed plan, not across
-plans).  Results: docs/training.md, "Why the DART head hovers".
+It runs at the sweep workers' torch thread count ($CLOUDEDGE_EVAL_THREADS, default 1), where an
+episode does not depend on the others in its lock-step batch (evaluation/rollout.py), so on the same
+kind of host it re-runs a sweep record step for step; it prints whether the outcome, step count and
+approach match the record when given `--results DIR`.  Results: docs/training.md, "Why the DART head
+hovers", and "The W = 41 head's never-closed picks"
 """
 
 from __future__ import annotations
@@ -33,6 +35,8 @@ def main(argv: list[str]) -> int:
     p.add_argument("--d-max", type=int, default=0, help="delay bound of the episodes (default 0)")
     p.add_argument("--every", type=int, default=6, help="print every N-th step's geometry (0 = none)")
     p.add_argument("--json", help="write the full per-step log to this file")
+    p.add_argument("--results", help="a sweep's results dir holding these episodes (this checkpoint, method "
+                   "cloudedge): say whether the re-run matches each record")
     p.add_argument("episodes", nargs="+", metavar="TASK:SEED:EPISODE")
     args = p.parse_args(argv)
     if args.d_max < 0 or args.every < 0:
@@ -48,7 +52,24 @@ def main(argv: list[str]) -> int:
     from evaluation.grasp import classify
     from evaluation.methods import MethodSpec
     from evaluation.geometry_log import geometry_env
-    from evaluation.rollout import EnvPool, EpisodeJob, PolicyRunner, run_episodes
+    from evaluation.rollout import EnvPool, EpisodeJob, PolicyRunner, eval_threads, run_episodes
+
+    import torch
+
+    # the sweep workers' thread count ($CLOUDEDGE_EVAL_THREADS, default 1): at torch's default of
+    # two threads the trunk's batch-1 convolutions differ by ~1e-7 and a borderline episode can
+    # come out other than its sweep record (evaluation/rollout.py)
+    torch.set_num_threads(eval_threads())
+
+    stored: dict[tuple[str, int, int], dict[str, Any]] = {}
+    if args.results:
+        from pathlib import Path
+
+        from evaluation.compare import load_head_records
+
+        for r in load_head_records([Path(args.results)], "cloudedge").values():
+            if r["d_max"] == args.d_max:
+                stored[(r["task"], r["seed"], r["episode"])] = r
 
     log: list[dict[str, Any]] = []
 
@@ -69,6 +90,8 @@ def main(argv: list[str]) -> int:
         if len(before):
             print("  gripper, largest per chunk entry before the first close:", np.round(before.max(0).astype(float), 2).tolist())
             print(f"  last entry says close at {int((before[:, -1] >= 0).sum())} of {len(before)} steps")
+        if args.results:
+            print("  " + record_match(stored.get((task, seed, ep)), rec))
         for e in log[::args.every] if args.every else []:
             ee, tgt = np.array(e["ee_m"]), np.array(e["target_m"])
             site = f" site-target_xy={np.round(np.array(e['site_m'])[:2] - tgt[:2], 3)}"
@@ -80,6 +103,18 @@ def main(argv: list[str]) -> int:
         with open(args.json, "w") as fh:
             json.dump(report, fh)
     return 0
+
+
+def record_match(stored: dict[str, Any] | None, rec: dict[str, Any]) -> str:
+    """One line: whether the re-run episode `rec` is its sweep record (outcome, steps, approach)."""
+    if stored is None:
+        return "record: none in --results for this episode and d_max"
+    fields = {"success": (stored["success"], rec["success"]), "steps": (stored["steps"], rec["steps"]),
+              "approach": (stored["grasp"].get("approach"), rec["grasp"].get("approach"))}
+    differ = {k: v for k, v in fields.items() if v[0] != v[1]}
+    if not differ:
+        return "record: matches (outcome, steps, approach)"
+    return "record differs: " + "; ".join(f"{k} {a} stored, {b} now" for k, (a, b) in differ.items())
 
 
 if __name__ == "__main__":

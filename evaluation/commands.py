@@ -123,6 +123,10 @@ def _register_compare(sub: argparse._SubParsersAction) -> None:
                    help="heads or groups, a HEAD being a results dir or DIR+DIR...; the first is the base")
     p.add_argument("--method", default=None,
                    help="the method to compare when a results dir holds several (default: the only one)")
+    p.add_argument("--grasp", action="store_true",
+                   help="also cross-tabulate the grasp outcome (evaluation/grasp.py) of each paired pick "
+                        "episode: the base's category against this head's, so a new failure mode reads as "
+                        "lost successes or relabelled failures (JSON: each paired row's 'grasp')")
     p.add_argument("--json", action="store_true", help="print the comparison as JSON")
     p.set_defaults(handler=_compare)
 
@@ -135,15 +139,32 @@ def _compare(args: argparse.Namespace) -> int:
         groups = [parse_group(t) for t in args.results]
         rows = compare_groups(groups, args.method)
         warning = host_warning(comparison_hosts(rows))
+        transitions = []
+        if args.grasp:
+            from evaluation.grasp_pairs import grasp_transitions
+
+            transitions = grasp_transitions(groups, args.method)
     except EvaluationError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
     if warning:
         print(f"warning: {warning}", file=sys.stderr)
     if args.json:
-        print(json.dumps([r.to_dict() for r in rows], indent=2))
+        by_name = {t.name: t.to_dict() for t in transitions}
+        out = []
+        for r in rows:
+            d = r.to_dict()
+            if r.name in by_name and r is not rows[0]:
+                d["grasp"] = by_name[r.name]
+            out.append(d)
+        print(json.dumps(out, indent=2))
     else:
         print(format_comparison(rows))
+        if transitions:
+            from evaluation.grasp_pairs import format_grasp_transitions
+
+            print()
+            print(format_grasp_transitions(transitions))
     return 0
 
 
