@@ -115,7 +115,9 @@ def _register_compare(sub: argparse._SubParsersAction) -> None:
                                    "evaluation seeds and episodes, episode by episode: successes per head, "
                                    "mean ± std over a group's heads, and McNemar's test (z and exact p) against "
                                    "the first. A group NAME=DIR1,DIR2 is one recipe trained with several seeds; "
-                                   "two groups of equal size are paired head by head. A head whose episodes "
+                                   "two groups of equal size are paired head by head (McNemar on the pooled "
+                                   "episodes), and two groups of at least two heads each also get a "
+                                   "permutation test between trainings, each head one unit. A head whose episodes "
                                    "were swept in several runs (one per d_max or evaluation seed, say) is "
                                    "DIR1+DIR2: merged, after checking they ran the same weights. Only the "
                                    "episodes every head finished count.")

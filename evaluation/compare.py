@@ -10,6 +10,7 @@ Only the episodes every compared head finished are counted."""
 
 from __future__ import annotations
 
+import itertools
 import math
 import statistics
 from collections.abc import Iterable, Sequence
@@ -53,6 +54,8 @@ class GroupComparison:
     # paired groups only: (only_base, only_this, exact p) over each suite's episodes
     paired_per_suite: dict[str, tuple[int, int, float]] | None = None
     hosts: tuple[str, ...] = ()  # the kinds of host (host_label) its heads' compared records ran on, sorted
+    # both groups of >= 2 heads (not the base itself): (p, smallest p possible) of training_permutation_p
+    permutation: tuple[float, float] | None = None
 
     @property
     def mean(self) -> float:
@@ -75,7 +78,9 @@ class GroupComparison:
                 "paired_per_suite": None if self.paired_per_suite is None else {
                     s: {"only_base": a, "only_this": b, "p_value": pv}
                     for s, (a, b, pv) in self.paired_per_suite.items()},
-                "hosts": list(self.hosts)}
+                "hosts": list(self.hosts),
+                "training_permutation_p": None if self.permutation is None else self.permutation[0],
+                "training_permutation_min_p": None if self.permutation is None else self.permutation[1]}
 
 
 def parse_group(text: str) -> Group:
@@ -170,6 +175,29 @@ def mcnemar_exact_p(only_a: int, only_b: int) -> float:
     return min(1.0, 2.0 * tail)
 
 
+def training_permutation_p(base: Sequence[int], other: Sequence[int]) -> tuple[float, float]:
+    """Two-sided permutation test between recipes, each head (training) one unit: the share of the ways
+    to split the pooled heads' success counts into groups of these sizes whose difference of means is
+    at least the observed one (trainings are exchangeable when the recipe has no effect), and the
+    smallest p any outcome could give with this many heads (2 / C(n, k) for equal groups, whose most
+    extreme split has a mirror; 1 / C(n, k) otherwise).  Unlike McNemar's test on pooled episodes it
+    counts the spread between trainings, and so it needs several trainings per recipe: with 2 and 2
+    heads the smallest p is 1/3, with 4 and 4 it is 1/35."""
+    if len(base) < 2 or len(other) < 2:
+        raise EvalConfigError("a permutation test between trainings needs at least 2 heads in each group")
+    pooled = [*base, *other]
+    n, k = len(pooled), len(other)
+    observed = abs(statistics.fmean(other) - statistics.fmean(base))
+    splits = extreme = 0
+    for chosen in itertools.combinations(range(n), k):
+        picked = set(chosen)
+        diff = abs(statistics.fmean(pooled[i] for i in chosen)
+                   - statistics.fmean(pooled[i] for i in range(n) if i not in picked))
+        splits += 1
+        extreme += diff >= observed - 1e-9
+    return extreme / splits, (2 if 2 * k == n else 1) / splits
+
+
 def compare_groups(groups: Sequence[Group], method: str | None = None) -> list[GroupComparison]:
     """Every group against the first, on the episodes every head of every group finished."""
     if len(groups) < 2:
@@ -212,10 +240,15 @@ def compare_groups(groups: Sequence[Group], method: str | None = None) -> list[G
             n = only_base + only_this
             z = (only_this - only_base) / math.sqrt(n) if n else 0.0
             p = mcnemar_exact_p(only_base, only_this)
-        rows.append(GroupComparison(group.name, len(keys), tuple(sum(h[k] for k in keys) for h in heads),
+        totals = tuple(sum(h[k] for k in keys) for h in heads)
+        permutation = None
+        if heads is not base and len(heads) >= 2 and len(base) >= 2:
+            permutation = training_permutation_p([sum(h[k] for k in keys) for h in base], totals)
+        rows.append(GroupComparison(group.name, len(keys), totals,
                                     only_base, only_this, z, p, {d: tuple(v) for d, v in per_d.items()}, paired_d,
                                     {s: tuple(per_s[s]) for s in _in_suite_order(per_s)}, paired_s,
-                                    tuple(sorted({host_label(h[k].get("host")) for h in head_records for k in keys}))))
+                                    tuple(sorted({host_label(h[k].get("host")) for h in head_records for k in keys})),
+                                    permutation))
     return rows
 
 
@@ -249,6 +282,13 @@ def format_comparison(rows: Sequence[GroupComparison]) -> str:
             paired = f"{r.only_base} / {r.only_this} | {r.z:+.1f} | {r.p_value:.3f}"
         lines.append(f"| {r.name} | {len(r.successes)} | {' / '.join(map(str, r.successes))} | "
                      f"{r.mean:.1f}{'' if r.std is None else f' ± {r.std:.1f}'} | {per_d} | {paired} |")
+    permuted = [r for r in rows[1:] if r.permutation is not None]
+    if permuted:
+        lines += ["", f"Between trainings (each head one unit, exchangeable under no recipe effect; "
+                  f"two-sided permutation p of the difference of mean successes against {base.name}):", ""]
+        lines += [f"* {r.name}: p {r.permutation[0]:.3f} (the smallest {len(base.successes)} and "
+                  f"{len(r.successes)} heads can give: {r.permutation[1]:.3f})" for r in permuted
+                  if r.permutation is not None]
     paired_rows = [r for r in rows[1:] if r.paired_per_d_max]
     if paired_rows and len(d_values) > 1:
         lines += ["", f"Paired with {base.name} per d_max (only it / only this, exact p):", "",

@@ -202,3 +202,25 @@ def test_records_from_two_kinds_of_host_are_compared_with_a_warning(tmp_path: Pa
     out = subprocess.run(cmd, capture_output=True, text=True, timeout=60)
     assert out.returncode == 0 and "warning: the compared records ran on 2 kinds of host" in out.stderr
     assert json.loads(out.stdout)[1]["only_this"] == 0  # the comparison itself is unchanged
+
+
+def test_training_permutation_p_counts_the_splits_of_the_pooled_heads(tmp_path: Path) -> None:
+    from evaluation.compare import training_permutation_p
+
+    # 4 heads, 6 splits into 2 + 2: {1,2}|{3,4} and its mirror are as extreme as the observed one
+    assert training_permutation_p([1, 2], [3, 4]) == (pytest.approx(2 / 6), pytest.approx(2 / 6))
+    assert training_permutation_p([1, 2, 3], [4, 5, 6]) == (pytest.approx(2 / 20), pytest.approx(2 / 20))
+    # {3,4,5} and {1,2,3} as "other" are both 2.5 apart (evenly spaced), so 2 of 10; 1 of 10 is reachable
+    assert training_permutation_p([1, 2], [3, 4, 5]) == (pytest.approx(2 / 10), pytest.approx(1 / 10))
+    assert training_permutation_p([0, 0], [100, 100, 100]) == (pytest.approx(1 / 10), pytest.approx(1 / 10))
+    assert training_permutation_p([3, 1], [2, 2])[0] == 1.0  # no difference of means: every split is as far
+    with pytest.raises(EvalConfigError, match="at least 2 heads in each group"):
+        training_permutation_p([1], [2, 3])
+    # in compare: groups of >= 2 heads get it, a one-head group does not
+    a1, a2 = _write(tmp_path / "a1", [False] * 4), _write(tmp_path / "a2", [True, False, False, False])
+    b1, b2 = _write(tmp_path / "b1", [True] * 4), _write(tmp_path / "b2", [True, True, True, False])
+    rows = compare_groups([parse_group(f"A={a1},{a2}"), parse_group(f"B={b1},{b2}"), parse_group(f"C={b1}")])
+    assert rows[0].permutation is None and rows[2].permutation is None
+    assert rows[1].permutation == (pytest.approx(1 / 3), pytest.approx(1 / 3))
+    assert "* B: p 0.333 (the smallest 2 and 2 heads can give: 0.333)" in format_comparison(rows)
+    assert rows[1].to_dict()["training_permutation_p"] == pytest.approx(1 / 3)
