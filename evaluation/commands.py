@@ -129,6 +129,8 @@ def _register_compare(sub: argparse._SubParsersAction) -> None:
                    help="also cross-tabulate the grasp outcome (evaluation/grasp.py) of each paired pick "
                         "episode: the base's category against this head's, so a new failure mode reads as "
                         "lost successes or relabelled failures (JSON: each paired row's 'grasp')")
+    p.add_argument("--per-task", action="store_true",
+                   help="also a table of each task's successes per head and paired test (the JSON always has them)")
     p.add_argument("--json", action="store_true", help="print the comparison as JSON")
     p.set_defaults(handler=_compare)
 
@@ -161,7 +163,7 @@ def _compare(args: argparse.Namespace) -> int:
             out.append(d)
         print(json.dumps(out, indent=2))
     else:
-        print(format_comparison(rows))
+        print(format_comparison(rows, per_task=args.per_task))
         if transitions:
             from evaluation.grasp_pairs import format_grasp_transitions
 

@@ -26,6 +26,7 @@ EPISODE_FIELDS: tuple[str, ...] = tuple(f for f in KEY_FIELDS if f != "method") 
 EpisodeKey = tuple[Any, ...]  # values of EPISODE_FIELDS
 _D_MAX = EPISODE_FIELDS.index("d_max")
 _SUITE = EPISODE_FIELDS.index("suite")
+_TASK = EPISODE_FIELDS.index("task")
 
 
 @dataclass(frozen=True)
@@ -56,6 +57,9 @@ class GroupComparison:
     hosts: tuple[str, ...] = ()  # the kinds of host (host_label) its heads' compared records ran on, sorted
     # both groups of >= 2 heads (not the base itself): (p, smallest p possible) of training_permutation_p
     permutation: tuple[float, float] | None = None
+    per_task: dict[str, tuple[int, ...]] | None = None  # successes per head in each task (all d_max)
+    # paired groups only: (only_base, only_this, exact p) over each task's episodes
+    paired_per_task: dict[str, tuple[int, int, float]] | None = None
 
     @property
     def mean(self) -> float:
@@ -80,7 +84,11 @@ class GroupComparison:
                     for s, (a, b, pv) in self.paired_per_suite.items()},
                 "hosts": list(self.hosts),
                 "training_permutation_p": None if self.permutation is None else self.permutation[0],
-                "training_permutation_min_p": None if self.permutation is None else self.permutation[1]}
+                "training_permutation_min_p": None if self.permutation is None else self.permutation[1],
+                "per_task": None if self.per_task is None else {t: list(v) for t, v in self.per_task.items()},
+                "paired_per_task": None if self.paired_per_task is None else {
+                    t: {"only_base": a, "only_this": b, "p_value": pv}
+                    for t, (a, b, pv) in self.paired_per_task.items()}}
 
 
 def parse_group(text: str) -> Group:
@@ -213,28 +221,35 @@ def compare_groups(groups: Sequence[Group], method: str | None = None) -> list[G
     for group, heads, head_records in zip(groups, outcomes, records):
         per_d: dict[int, list[int]] = {}
         per_s: dict[str, list[int]] = {}
+        per_t: dict[str, list[int]] = {}
         for k in keys:
             per_d.setdefault(k[_D_MAX], [0] * len(heads))
             per_s.setdefault(k[_SUITE], [0] * len(heads))
+            per_t.setdefault(k[_TASK], [0] * len(heads))
             for i, head in enumerate(heads):
                 per_d[k[_D_MAX]][i] += head[k]
                 per_s[k[_SUITE]][i] += head[k]
+                per_t[k[_TASK]][i] += head[k]
         only_base = only_this = None
         z = p = None
         paired_d: dict[int, tuple[int, int, float]] | None = None
         paired_s: dict[str, tuple[int, int, float]] | None = None
+        paired_t: dict[str, tuple[int, int, float]] | None = None
         if heads is not base and len(heads) == len(base):
             # discordant episodes per d_max and per suite (head i against base head i); the overall
             # test sums them
             discordant = {d_max: [0, 0] for d_max in per_d}
             discordant_s = {suite: [0, 0] for suite in per_s}
+            discordant_t = {task: [0, 0] for task in per_t}
             for k in keys:
                 for b, h in zip(base, heads):
                     if b[k] != h[k]:
                         discordant[k[_D_MAX]][h[k]] += 1
                         discordant_s[k[_SUITE]][h[k]] += 1
+                        discordant_t[k[_TASK]][h[k]] += 1
             paired_d = {d: (a, c, mcnemar_exact_p(a, c)) for d, (a, c) in sorted(discordant.items())}
             paired_s = {s: (a, c, mcnemar_exact_p(a, c)) for s, (a, c) in discordant_s.items()}
+            paired_t = {t: (a, c, mcnemar_exact_p(a, c)) for t, (a, c) in sorted(discordant_t.items())}
             only_base = sum(a for a, _ in discordant.values())
             only_this = sum(c for _, c in discordant.values())
             n = only_base + only_this
@@ -248,7 +263,7 @@ def compare_groups(groups: Sequence[Group], method: str | None = None) -> list[G
                                     only_base, only_this, z, p, {d: tuple(v) for d, v in per_d.items()}, paired_d,
                                     {s: tuple(per_s[s]) for s in _in_suite_order(per_s)}, paired_s,
                                     tuple(sorted({host_label(h[k].get("host")) for h in head_records for k in keys})),
-                                    permutation))
+                                    permutation, {t: tuple(per_t[t]) for t in sorted(per_t)}, paired_t))
     return rows
 
 
@@ -264,8 +279,9 @@ def _in_suite_order(suites: Iterable[str]) -> list[str]:
     return sorted(suites, key=lambda s: (SUITES.index(s) if s in SUITES else len(SUITES), s))
 
 
-def format_comparison(rows: Sequence[GroupComparison]) -> str:
-    """A markdown table: successes per head, mean ± std, and the paired test against the first row."""
+def format_comparison(rows: Sequence[GroupComparison], per_task: bool = False) -> str:
+    """A markdown table: successes per head, mean ± std, and the paired test against the first row;
+    with `per_task`, also a table of each task's successes per head (a head's gain can be one task's)."""
     base = rows[0]
     d_values = sorted(base.per_d_max)
     head = ("| results | heads | successes per head (of {n}) | mean ± std | "
@@ -313,4 +329,18 @@ def format_comparison(rows: Sequence[GroupComparison]) -> str:
                     cell += f" ({a} / {c}, p {pv:.3f})"
                 cells.append(cell)
             lines.append(f"| {r.name} | {' | '.join(cells)} |")
+    if per_task and base.per_task:
+        lines += ["", "Per task, every d_max (successes per head; paired with "
+                  f"{base.name}: only it / only this, exact p):", "",
+                  "| task | " + " | ".join(r.name for r in rows) + " |", "|" + "---|" * (1 + len(rows))]
+        for task in base.per_task:
+            cells = []
+            for i, r in enumerate(rows):
+                assert r.per_task is not None
+                cell = " / ".join(map(str, r.per_task[task]))
+                if i and r.paired_per_task:
+                    a, c, pv = r.paired_per_task[task]
+                    cell += f" ({a} / {c}, p {pv:.3f})"
+                cells.append(cell)
+            lines.append(f"| {task} | {' | '.join(cells)} |")
     return "\n".join(lines)

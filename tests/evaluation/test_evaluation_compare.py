@@ -224,3 +224,18 @@ def test_training_permutation_p_counts_the_splits_of_the_pooled_heads(tmp_path: 
     assert rows[1].permutation == (pytest.approx(1 / 3), pytest.approx(1 / 3))
     assert "* B: p 0.333 (the smallest 2 and 2 heads can give: 0.333)" in format_comparison(rows)
     assert rows[1].to_dict()["training_permutation_p"] == pytest.approx(1 / 3)
+
+
+def test_per_task_counts_and_table(tmp_path: Path) -> None:
+    base = _write(tmp_path / "base", [True, False, False, True], suite="goal")  # task goal/t
+    _write(base, [True, True, False], suite="spatial")  # task spatial/t
+    other = _write(tmp_path / "other", [True, True, True, False], suite="goal")  # only base 1, only other 2
+    _write(other, [False, True, True], suite="spatial")  # only base 1, only other 1
+    rows = compare_groups([parse_group(str(base)), parse_group(f"new={other}")])
+    assert rows[0].per_task == {"goal/t": (2,), "spatial/t": (2,)} and rows[0].paired_per_task is None
+    assert rows[1].per_task == {"goal/t": (3,), "spatial/t": (2,)}
+    assert rows[1].paired_per_task == {"goal/t": (1, 2, pytest.approx(1.0)), "spatial/t": (1, 1, pytest.approx(1.0))}
+    assert "Per task" not in format_comparison(rows)  # only when asked
+    table = format_comparison(rows, per_task=True)
+    assert "| goal/t | 2 | 3 (1 / 2, p 1.000) |" in table and "| spatial/t | 2 | 2 (1 / 1, p 1.000) |" in table
+    assert rows[1].to_dict()["per_task"] == {"goal/t": [3], "spatial/t": [2]}
