@@ -16,7 +16,7 @@ It runs at the sweep workers' torch thread count ($CLOUDEDGE_EVAL_THREADS, defau
 episode does not depend on the others in its lock-step batch (evaluation/rollout.py), so on the same
 kind of host it re-runs a sweep record step for step; it prints whether the outcome, step count and
 approach match the record when given `--results DIR`.  Results: docs/training.md, "Why the DART head
-hovers", and "The W = 41 head's never-closed picks"
+hovers", and "The W = 41 head's never-closed picks".
 """
 
 from __future__ import annotations
