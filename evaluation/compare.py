@@ -58,6 +58,8 @@ class GroupComparison:
     # both groups of >= 2 heads (not the base itself): (p, smallest p possible) of training_permutation_p
     permutation: tuple[float, float] | None = None
     per_task: dict[str, tuple[int, ...]] | None = None  # successes per head in each task (all d_max)
+    # as `permutation`, on each d_max's successes per head
+    permutation_per_d_max: dict[int, tuple[float, float]] | None = None
     # paired groups only: (only_base, only_this, exact p) over each task's episodes
     paired_per_task: dict[str, tuple[int, int, float]] | None = None
 
@@ -85,6 +87,8 @@ class GroupComparison:
                 "hosts": list(self.hosts),
                 "training_permutation_p": None if self.permutation is None else self.permutation[0],
                 "training_permutation_min_p": None if self.permutation is None else self.permutation[1],
+                "training_permutation_p_per_d_max": None if self.permutation_per_d_max is None else {
+                    str(d): pv for d, (pv, _) in sorted(self.permutation_per_d_max.items())},
                 "per_task": None if self.per_task is None else {t: list(v) for t, v in self.per_task.items()},
                 "paired_per_task": None if self.paired_per_task is None else {
                     t: {"only_base": a, "only_this": b, "p_value": pv}
@@ -256,14 +260,17 @@ def compare_groups(groups: Sequence[Group], method: str | None = None) -> list[G
             z = (only_this - only_base) / math.sqrt(n) if n else 0.0
             p = mcnemar_exact_p(only_base, only_this)
         totals = tuple(sum(h[k] for k in keys) for h in heads)
-        permutation = None
+        permutation = permutation_d = None
         if heads is not base and len(heads) >= 2 and len(base) >= 2:
             permutation = training_permutation_p([sum(h[k] for k in keys) for h in base], totals)
+            base_d = {d: [sum(h[k] for k in keys if k[_D_MAX] == d) for h in base] for d in per_d}
+            permutation_d = {d: training_permutation_p(base_d[d], per_d[d]) for d in sorted(per_d)}
         rows.append(GroupComparison(group.name, len(keys), totals,
                                     only_base, only_this, z, p, {d: tuple(v) for d, v in per_d.items()}, paired_d,
                                     {s: tuple(per_s[s]) for s in _in_suite_order(per_s)}, paired_s,
                                     tuple(sorted({host_label(h[k].get("host")) for h in head_records for k in keys})),
-                                    permutation, {t: tuple(per_t[t]) for t in sorted(per_t)}, paired_t))
+                                    permutation=permutation, per_task={t: tuple(per_t[t]) for t in sorted(per_t)},
+                                    paired_per_task=paired_t, permutation_per_d_max=permutation_d))
     return rows
 
 
@@ -302,9 +309,14 @@ def format_comparison(rows: Sequence[GroupComparison], per_task: bool = False) -
     if permuted:
         lines += ["", f"Between trainings (each head one unit, exchangeable under no recipe effect; "
                   f"two-sided permutation p of the difference of mean successes against {base.name}):", ""]
-        lines += [f"* {r.name}: p {r.permutation[0]:.3f} (the smallest {len(base.successes)} and "
-                  f"{len(r.successes)} heads can give: {r.permutation[1]:.3f})" for r in permuted
-                  if r.permutation is not None]
+        for r in permuted:
+            assert r.permutation is not None
+            per_d = ""
+            if r.permutation_per_d_max and len(r.permutation_per_d_max) > 1:
+                per_d = "; per d_max: " + ", ".join(f"{d}: {pv:.3f}" for d, (pv, _) in
+                                                    sorted(r.permutation_per_d_max.items()))
+            lines.append(f"* {r.name}: p {r.permutation[0]:.3f} (the smallest {len(base.successes)} and "
+                         f"{len(r.successes)} heads can give: {r.permutation[1]:.3f}){per_d}")
     paired_rows = [r for r in rows[1:] if r.paired_per_d_max]
     if paired_rows and len(d_values) > 1:
         lines += ["", f"Paired with {base.name} per d_max (only it / only this, exact p):", "",

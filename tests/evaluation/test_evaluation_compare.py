@@ -239,3 +239,18 @@ def test_per_task_counts_and_table(tmp_path: Path) -> None:
     table = format_comparison(rows, per_task=True)
     assert "| goal/t | 2 | 3 (1 / 2, p 1.000) |" in table and "| spatial/t | 2 | 2 (1 / 1, p 1.000) |" in table
     assert rows[1].to_dict()["per_task"] == {"goal/t": [3], "spatial/t": [2]}
+
+
+def test_training_permutation_p_per_d_max(tmp_path: Path) -> None:
+    heads = {}
+    for name, at0, at10 in (("a1", [False, False], [False, False]), ("a2", [True, False], [False, False]),
+                            ("b1", [True, False], [True, True]), ("b2", [False, False], [True, True])):
+        heads[name] = _write(tmp_path / name, at0)
+        _write(heads[name], at10, d_max=10, start=2)
+    rows = compare_groups([parse_group(f"A={heads['a1']},{heads['a2']}"),
+                           parse_group(f"B={heads['b1']},{heads['b2']}")])
+    per_d = rows[1].permutation_per_d_max
+    assert per_d is not None and per_d[0][0] == 1.0  # 0, 1 against 1, 0: no difference
+    assert per_d[10] == (pytest.approx(1 / 3), pytest.approx(1 / 3))  # 0, 0 against 2, 2: the extreme split
+    assert "per d_max: 0: 1.000, 10: 0.333" in format_comparison(rows)
+    assert rows[1].to_dict()["training_permutation_p_per_d_max"] == {"0": 1.0, "10": pytest.approx(1 / 3)}
