@@ -286,6 +286,15 @@ def _in_suite_order(suites: Iterable[str]) -> list[str]:
     return sorted(suites, key=lambda s: (SUITES.index(s) if s in SUITES else len(SUITES), s))
 
 
+def _paired_cell(successes: tuple[int, ...], paired: tuple[int, int, float] | None) -> str:
+    """A per-suite or per-task cell: successes per head, then (only base / only this, exact p) when paired."""
+    cell = " / ".join(map(str, successes))
+    if paired is not None:
+        a, c, pv = paired
+        cell += f" ({a} / {c}, p {pv:.3f})"
+    return cell
+
+
 def format_comparison(rows: Sequence[GroupComparison], per_task: bool = False) -> str:
     """A markdown table: successes per head, mean ± std, and the paired test against the first row;
     with `per_task`, also a table of each task's successes per head (a head's gain can be one task's)."""
@@ -333,26 +342,15 @@ def format_comparison(rows: Sequence[GroupComparison], per_task: bool = False) -
                   "| results | " + " | ".join(suites) + " |", "|" + "---|" * (1 + len(suites))]
         for i, r in enumerate(rows):
             assert r.per_suite is not None
-            cells = []
-            for s_name in suites:
-                cell = " / ".join(map(str, r.per_suite[s_name]))
-                if i and r.paired_per_suite:
-                    a, c, pv = r.paired_per_suite[s_name]
-                    cell += f" ({a} / {c}, p {pv:.3f})"
-                cells.append(cell)
+            cells = [_paired_cell(r.per_suite[s_name], r.paired_per_suite.get(s_name)
+                                  if i and r.paired_per_suite else None) for s_name in suites]
             lines.append(f"| {r.name} | {' | '.join(cells)} |")
     if per_task and base.per_task:
         lines += ["", "Per task, every d_max (successes per head; paired with "
                   f"{base.name}: only it / only this, exact p):", "",
                   "| task | " + " | ".join(r.name for r in rows) + " |", "|" + "---|" * (1 + len(rows))]
         for task in base.per_task:
-            cells = []
-            for i, r in enumerate(rows):
-                assert r.per_task is not None
-                cell = " / ".join(map(str, r.per_task[task]))
-                if i and r.paired_per_task:
-                    a, c, pv = r.paired_per_task[task]
-                    cell += f" ({a} / {c}, p {pv:.3f})"
-                cells.append(cell)
+            cells = [_paired_cell((r.per_task or {})[task], r.paired_per_task.get(task)
+                                  if i and r.paired_per_task else None) for i, r in enumerate(rows)]
             lines.append(f"| {task} | {' | '.join(cells)} |")
     return "\n".join(lines)
