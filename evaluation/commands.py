@@ -131,6 +131,10 @@ def _register_compare(sub: argparse._SubParsersAction) -> None:
                         "lost successes or relabelled failures (JSON: each paired row's 'grasp')")
     p.add_argument("--per-task", action="store_true",
                    help="also a table of each task's successes per head and paired test (the JSON always has them)")
+    p.add_argument("--landing", action="store_true",
+                   help="also, per task and head, where the first closes of the paired pick episodes land: "
+                        "how many closed, how many within 2.5 cm of the target, the median distance and the "
+                        "median target - hand offset (evaluation/landing.py; JSON: each row's 'landing')")
     p.add_argument("--json", action="store_true", help="print the comparison as JSON")
     p.set_defaults(handler=_compare)
 
@@ -148,6 +152,11 @@ def _compare(args: argparse.Namespace) -> int:
             from evaluation.grasp_pairs import grasp_transitions
 
             transitions = grasp_transitions(groups, args.method)
+        landings = []
+        if args.landing:
+            from evaluation.landing import task_landings
+
+            landings = task_landings(groups, args.method)
     except EvaluationError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
@@ -160,6 +169,8 @@ def _compare(args: argparse.Namespace) -> int:
             d = r.to_dict()
             if r.name in by_name and r is not rows[0]:
                 d["grasp"] = by_name[r.name]
+            if landings:
+                d["landing"] = [x.to_dict() for x in landings if x.group == r.name]
             out.append(d)
         print(json.dumps(out, indent=2))
     else:
@@ -169,6 +180,11 @@ def _compare(args: argparse.Namespace) -> int:
 
             print()
             print(format_grasp_transitions(transitions))
+        if landings:
+            from evaluation.landing import format_task_landings
+
+            print()
+            print(format_task_landings(landings))
     return 0
 
 

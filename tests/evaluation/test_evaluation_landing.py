@@ -1,0 +1,80 @@
+"""`cloudedge eval compare --landing`: where each head's first closes land, per task."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from evaluation.compare import parse_group
+from evaluation.errors import EvalConfigError
+from evaluation.landing import format_task_landings, task_landings
+
+
+def _close(dist_m: float, dx_m: float, dy_m: float) -> dict[str, Any]:
+    return {"goal": "PickPlace", "target": "red_cube", "target_lift_max_m": 0.0,
+            "first_close": {"nearest": "red_cube", "target_xy_m": dist_m, "offset_xy_m": [dx_m, dy_m]}}
+
+
+_NO_CLOSE = {"goal": "PickPlace", "target": "red_cube", "target_lift_max_m": 0.0, "first_close": None}
+_PUSH = {"goal": "PushTo", "target": "red_cube", "target_lift_max_m": 0.0, "first_close": None}
+
+
+def _write(d: Path, episodes: list[tuple[str, bool, dict[str, Any] | None]]) -> Path:
+    d.mkdir(parents=True, exist_ok=True)
+    with open(d / "results.jsonl", "w") as fh:
+        for e, (task, ok, grasp) in enumerate(episodes):
+            rec: dict[str, Any] = {"method": "cloudedge", "suite": "goal", "task": task, "d_max": 0,
+                                   "seed": 0, "episode": e, "success": ok}
+            if grasp is not None:
+                rec["grasp"] = grasp
+            fh.write(json.dumps(rec) + "\n")
+    return d
+
+
+def test_counts_closes_near_ones_medians_and_bias_per_head_and_task(tmp_path: Path) -> None:
+    # goal/a: episodes 0-2; goal/b: 3; 4 a push and 5 without a grasp summary in one head (both left out)
+    a = _write(tmp_path / "a", [("goal/a", True, _close(0.01, -0.01, 0.0)), ("goal/a", False, _close(0.05, -0.04, 0.03)),
+                                ("goal/a", False, _NO_CLOSE), ("goal/b", False, _close(0.03, 0.02, -0.02)),
+                                ("goal/a", False, _PUSH), ("goal/a", True, _close(0.0, 0.0, 0.0))])
+    b = _write(tmp_path / "b", [("goal/a", False, _NO_CLOSE), ("goal/a", False, _NO_CLOSE),
+                                ("goal/a", False, _NO_CLOSE), ("goal/b", True, _close(0.02, 0.01, 0.01)),
+                                ("goal/a", True, _PUSH), ("goal/a", True, None)])
+    rows = task_landings([parse_group(f"A={a}"), parse_group(f"B={b}")])
+    by = {(r.group, r.task): r for r in rows}
+    ra = by[("A", "goal/a")]
+    assert (ra.episodes, ra.successes, ra.closes, ra.near) == (3, 1, 2, 1)
+    assert ra.median_cm == pytest.approx(3.0) and ra.offset_median_cm == pytest.approx((-2.5, 1.5))
+    rb = by[("B", "goal/a")]
+    assert (rb.episodes, rb.closes, rb.near, rb.median_cm, rb.offset_median_cm) == (3, 0, 0, None, None)
+    assert by[("A", "goal/b")].near == 0 and by[("B", "goal/b")].near == 1  # 3 cm > 2.5 cm; 2 cm within
+    table = format_task_landings(rows)
+    assert "| goal/a | A #0 | 3 | 1 | 2 | 1 | 3.0 cm | -2.5 / +1.5 cm |" in table
+    assert "| goal/a | B #0 | 3 | 0 | 0 | 0 | – | – |" in table
+    # rows of one task keep the groups' order
+    assert table.index("| goal/a | A #0") < table.index("| goal/a | B #0") < table.index("| goal/b | A #0")
+
+
+def test_records_without_a_pick_grasp_summary_are_refused(tmp_path: Path) -> None:
+    old = _write(tmp_path / "old", [("goal/a", False, None), ("goal/a", False, _PUSH)])
+    with pytest.raises(EvalConfigError, match="no paired pick episode has a grasp summary"):
+        task_landings([parse_group(str(old))])
+
+
+def test_cli_prints_the_landing_table_and_puts_each_groups_heads_in_the_json(tmp_path: Path) -> None:
+    a1 = _write(tmp_path / "a1", [("goal/a", True, _close(0.01, 0.0, -0.01))])
+    a2 = _write(tmp_path / "a2", [("goal/a", False, _close(0.04, 0.04, 0.0))])
+    b = _write(tmp_path / "b", [("goal/a", False, _NO_CLOSE)])
+    cmd = [sys.executable, "-m", "cloudedge", "eval", "compare", "--landing", f"A={a1},{a2}", f"B={b}"]
+    out = subprocess.run(cmd, capture_output=True, text=True, timeout=60)
+    assert out.returncode == 0, out.stderr
+    assert "| goal/a | A #1 | 1 | 0 | 1 | 0 | 4.0 cm | +4.0 / +0.0 cm |" in out.stdout
+    out = subprocess.run(cmd + ["--json"], capture_output=True, text=True, timeout=60)
+    rows = json.loads(out.stdout)
+    assert [x["head"] for x in rows[0]["landing"]] == [0, 1]
+    assert rows[1]["landing"] == [{"group": "B", "head": 0, "task": "goal/a", "episodes": 1, "successes": 0,
+                                   "closes": 0, "near": 0, "median_cm": None, "offset_median_cm": None}]
