@@ -34,6 +34,13 @@ PRESETS: dict[str, SweepPreset] = {
     "gate": SweepPreset(("cloudedge",), ("spatial", "goal"), (0, 10), 5, (0, 1),
                         "CloudEdge only × spatial, goal × d_max {0,10} × 5 episodes per task × eval seeds {0,1} "
                         "(160 episodes: the recipe gate of docs/training.md; compare heads with `eval compare`)"),
+    # the delay gate of docs/training.md ("A wider paired-frame window"): 480 CloudEdge episodes per
+    # head, the gate's suites with the far end of the curve, on which the W = 21 and W = 41 recipes were
+    # ranked; the same episodes as `--preset full --suites spatial,goal --methods cloudedge --d-max
+    # 0,10,20,40 --seeds 0,1,2`, so its stores pair with those of the full sweep too
+    "delay_gate": SweepPreset(("cloudedge",), ("spatial", "goal"), (0, 10, 20, 40), 5, (0, 1, 2),
+                              "CloudEdge only × spatial, goal × d_max {0,10,20,40} × 5 episodes per task × eval "
+                              "seeds {0,1,2} (480 episodes: the delay gate of docs/training.md; about 28 min)"),
     # Table 2a. The paper runs it on LIBERO-Object; CloudEdge succeeds in 5 % of our object episodes
     # (it goes for the wrong object: docs/results.md), too few for the rows to differ, so the preset
     # runs the spatial suite (`--suites object` gives the paper's). `cloudedge` fills both the

@@ -213,6 +213,30 @@ def test_gate_preset_is_the_documented_recipe_gate() -> None:
     assert keys == [record_key({"method": m.name, **j.to_dict()}) for m, j in plan(flags)]
 
 
+def test_delay_gate_preset_is_the_full_sweeps_gate_subset() -> None:
+    """`--preset delay_gate` plans the 480 episodes the W = 21 / W = 41 gates of docs/training.md ran as
+    `--preset full --suites spatial,goal --methods cloudedge --d-max 0,10,20,40 --seeds 0,1,2`, and they
+    are a subset of the full preset's CloudEdge episodes (so the stores pair with a full sweep's)."""
+    from evaluation.methods import resolve_methods
+    from evaluation.presets import get_preset
+    from evaluation.sweep import plan
+
+    def keys(pre_name: str, **override: object) -> list[tuple]:
+        pre = get_preset(pre_name)
+        fields = {"suites": pre.suites, "d_max": pre.d_max, "episodes_per_task": pre.episodes_per_task,
+                  "methods": pre.methods, "seeds": pre.cloudedge_seeds, **override}
+        cfg = SweepConfig(methods=tuple(resolve_methods(list(fields["methods"]), cloudedge_seeds=fields["seeds"])),
+                          suites=fields["suites"], d_max=fields["d_max"],
+                          episodes_per_task=fields["episodes_per_task"])
+        return [record_key({"method": m.name, **j.to_dict()}) for m, j in plan(cfg)]
+
+    gate = keys("delay_gate")
+    assert len(gate) == len(set(gate)) == 480
+    assert gate == keys("full", suites=("spatial", "goal"), methods=("cloudedge",), d_max=(0, 10, 20, 40),
+                        seeds=(0, 1, 2))
+    assert set(gate) <= set(keys("full"))
+
+
 def test_ablation_preset_runs_every_row_at_the_same_seeds_and_episodes() -> None:
     """`--preset ablation` plans Table 2a: CloudEdge and the four ablations, 60 episodes each, on
     the same (task, episode, seed) triples, so the rows differ only in the weights."""
