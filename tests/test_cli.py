@@ -59,3 +59,23 @@ def test_sigterm_runs_the_command_cleanup_and_exits_143(tmp_path) -> None:
     finally:
         proc.kill()
     assert (tmp_path / "cleaned").exists()
+
+
+def test_a_closed_stdout_pipe_ends_the_command_with_141_and_no_traceback(tmp_path) -> None:
+    """`cloudedge … | head` closes the pipe early: the command stops quietly, as a shell tool does."""
+    import json
+    import os
+
+    store = tmp_path / "run"
+    store.mkdir()
+    (store / "results.jsonl").write_text(json.dumps({"method": "cloudedge", "suite": "goal", "task": "goal/t",
+                                                     "d_max": 0, "seed": 0, "episode": 0, "success": True}) + "\n")
+    read_end, write_end = os.pipe()
+    os.close(read_end)  # no reader: the first write fails with EPIPE
+    try:
+        proc = subprocess.run([sys.executable, "-m", "cloudedge", "eval", "compare", str(store), str(store)],
+                              stdout=write_end, stderr=subprocess.PIPE, text=True, timeout=60)
+    finally:
+        os.close(write_end)
+    assert proc.returncode == 141, proc.stderr
+    assert "Traceback" not in proc.stderr and "BrokenPipeError" not in proc.stderr
