@@ -135,28 +135,33 @@ def _register_compare(sub: argparse._SubParsersAction) -> None:
                    help="also, per task and head, where the first closes of the paired pick episodes land: "
                         "how many closed, how many within 2.5 cm of the target, the median distance and the "
                         "median target - hand offset (evaluation/landing.py; JSON: each row's 'landing')")
+    p.add_argument("--d-max", default=None,
+                   help="comma-separated d_max values: compare only the episodes at these (default: every d_max "
+                        "the heads share), e.g. --d-max 0 for the synchronous episodes' --landing")
     p.add_argument("--json", action="store_true", help="print the comparison as JSON")
     p.set_defaults(handler=_compare)
 
 
 def _compare(args: argparse.Namespace) -> int:
-    from evaluation.compare import compare_groups, comparison_hosts, format_comparison, host_warning, parse_group
+    from evaluation.compare import (compare_groups, comparison_hosts, format_comparison, host_warning, parse_d_max_filter,
+                                    parse_group)
     from evaluation.errors import EvaluationError
 
     try:
         groups = [parse_group(t) for t in args.results]
-        rows = compare_groups(groups, args.method)
+        d_max = parse_d_max_filter(args.d_max)
+        rows = compare_groups(groups, args.method, d_max)
         warning = host_warning(comparison_hosts(rows))
         transitions = []
         if args.grasp:
             from evaluation.grasp_pairs import grasp_transitions
 
-            transitions = grasp_transitions(groups, args.method)
+            transitions = grasp_transitions(groups, args.method, d_max)
         landings = []
         if args.landing:
             from evaluation.landing import task_landings
 
-            landings = task_landings(groups, args.method)
+            landings = task_landings(groups, args.method, d_max)
     except EvaluationError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2

@@ -13,7 +13,7 @@ from __future__ import annotations
 import itertools
 import math
 import statistics
-from collections.abc import Iterable, Sequence
+from collections.abc import Collection, Iterable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -105,6 +105,19 @@ def parse_group(text: str) -> Group:
     return Group(name.strip() if sep else text, tuple(tuple(Path(d.strip()) for d in h) for h in parts))
 
 
+def parse_d_max_filter(text: str | None) -> frozenset[int] | None:
+    """`--d-max 0,40` as a set of delay bounds in steps; None (no filter) for None."""
+    if text is None:
+        return None
+    try:
+        values = frozenset(int(v) for v in text.split(",") if v.strip())
+    except ValueError:
+        raise EvalConfigError(f"--d-max {text!r}: expected comma-separated integers (steps), e.g. 0,40") from None
+    if not values or min(values) < 0:
+        raise EvalConfigError(f"--d-max {text!r}: expected one or more d_max values >= 0")
+    return values
+
+
 def choose_method(methods: Iterable[str], method: str | None, where: str) -> str:
     """`method` if `where` holds it, else the only method there; EvalConfigError naming the choices."""
     names = sorted(set(methods))
@@ -136,16 +149,20 @@ def load_outcomes(results_dir: Path, method: str | None = None) -> dict[EpisodeK
     return {record_key(r, EPISODE_FIELDS): r["success"] for r in _method_records(results_dir, method)}
 
 
-def load_head_records(dirs: Sequence[Path], method: str | None = None) -> dict[EpisodeKey, dict[str, Any]]:
-    """One head's episode records from the sweeps it was run in, keyed by episode.  The sweeps must have
-    run the same weights (each record's `weights_sha`, evaluation.weights_id), and an episode two of
-    them hold must have the same outcome (the first sweep's record is kept)."""
+def load_head_records(dirs: Sequence[Path], method: str | None = None,
+                      d_max: Collection[int] | None = None) -> dict[EpisodeKey, dict[str, Any]]:
+    """One head's episode records from the sweeps it was run in, keyed by episode (only those at the
+    given d_max values, if any).  The sweeps must have run the same weights (each record's
+    `weights_sha`, evaluation.weights_id), and an episode two of them hold must have the same outcome
+    (the first sweep's record is kept)."""
     from evaluation.weights_id import WeightsId, distinct_weights, record_id
 
     merged: dict[EpisodeKey, dict[str, Any]] = {}
     found: dict[WeightsId, Path] = {}
     for d in dirs:
         for r in _method_records(d, method):
+            if d_max is not None and int(r["d_max"]) not in d_max:
+                continue
             rid = record_id(r)
             if rid is not None:
                 found.setdefault(rid, d)
@@ -210,15 +227,18 @@ def training_permutation_p(base: Sequence[int], other: Sequence[int]) -> tuple[f
     return extreme / splits, (2 if 2 * k == n else 1) / splits
 
 
-def compare_groups(groups: Sequence[Group], method: str | None = None) -> list[GroupComparison]:
-    """Every group against the first, on the episodes every head of every group finished."""
+def compare_groups(groups: Sequence[Group], method: str | None = None,
+                   d_max: Collection[int] | None = None) -> list[GroupComparison]:
+    """Every group against the first, on the episodes every head of every group finished (only those at
+    the given d_max values, if any)."""
     if len(groups) < 2:
         raise EvalConfigError("compare needs a base and at least one other results dir or group")
-    records = [[load_head_records(h, method) for h in g.heads] for g in groups]
+    records = [[load_head_records(h, method, d_max) for h in g.heads] for g in groups]
     outcomes = [[{k: r["success"] for k, r in head.items()} for head in heads] for heads in records]
     common = set.intersection(*(set(o) for heads in outcomes for o in heads))
     if not common:
-        raise EvalConfigError("the results share no episode (same suites, tasks, d_max, seeds and episodes)")
+        at = "" if d_max is None else f" at d_max {', '.join(map(str, sorted(d_max)))}"
+        raise EvalConfigError(f"the results share no episode{at} (same suites, tasks, d_max, seeds and episodes)")
     keys = sorted(common)
     base = outcomes[0]
     rows = []

@@ -9,7 +9,7 @@ session's question about the W = 41 head's never-closed picks, docs/training.md)
 from __future__ import annotations
 
 from collections import Counter
-from collections.abc import Sequence
+from collections.abc import Collection, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -38,14 +38,15 @@ def is_pick_record(record: dict[str, Any]) -> bool:
     return bool(grasp) and grasp.get("goal") != "PushTo"
 
 
-def grasp_transitions(groups: Sequence[Group], method: str | None = None) -> list[GraspTransitions]:
+def grasp_transitions(groups: Sequence[Group], method: str | None = None,
+                      d_max: Collection[int] | None = None) -> list[GraspTransitions]:
     """Every group of the base's size against the base (the first), head i with base head i, on the
-    episodes every head of every group finished (as compare_groups counts them)."""
+    episodes every head of every group finished (as compare_groups counts them, d_max filter included)."""
     from evaluation.grasp import classify
 
     if len(groups) < 2:
         raise EvalConfigError("--grasp needs a base and at least one other results dir or group")
-    records = [[load_head_records(h, method) for h in g.heads] for g in groups]
+    records = [[load_head_records(h, method, d_max) for h in g.heads] for g in groups]
     common = set.intersection(*(set(head) for heads in records for head in heads))
     base = records[0]
     out = []

@@ -12,7 +12,7 @@ docs/training.md)."""
 from __future__ import annotations
 
 import statistics
-from collections.abc import Sequence
+from collections.abc import Collection, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -48,14 +48,16 @@ class TaskLanding:
                 "offset_median_cm": None if self.offset_median_cm is None else list(self.offset_median_cm)}
 
 
-def task_landings(groups: Sequence[Group], method: str | None = None) -> list[TaskLanding]:
+def task_landings(groups: Sequence[Group], method: str | None = None,
+                  d_max: Collection[int] | None = None) -> list[TaskLanding]:
     """Every head of every group, every task, on the episodes every head of every group finished (as
-    compare_groups counts them) whose records of all heads carry a pick's grasp summary."""
+    compare_groups counts them, d_max filter included) whose records of all heads carry a pick's grasp
+    summary."""
     from evaluation.grasp import NEAR_M
 
     if not groups:
         raise EvalConfigError("--landing needs at least one results dir or group")
-    records = [[load_head_records(h, method) for h in g.heads] for g in groups]
+    records = [[load_head_records(h, method, d_max) for h in g.heads] for g in groups]
     heads = [head for group_heads in records for head in group_heads]
     common = set.intersection(*(set(head) for head in heads))
     picks = sorted(k for k in common if all(is_pick_record(head[k]) for head in heads))

@@ -100,6 +100,27 @@ def test_paired_counts_per_d_max_add_up_to_the_overall_pairing(tmp_path: Path) -
     assert rows[1].to_dict()["paired_per_d_max"]["0"] == {"only_base": 1, "only_this": 2, "p_value": 1.0}
 
 
+def test_a_d_max_filter_compares_only_those_episodes(tmp_path: Path) -> None:
+    from evaluation.compare import parse_d_max_filter
+
+    base = _write(tmp_path / "base", [True, False, False, True], d_max=0)
+    _write(base, [True, True, False, False], d_max=10)
+    other = _write(tmp_path / "other", [True, True, True, False], d_max=0)
+    _write(other, [False, True, False, False], d_max=10)
+    rows = compare_groups([parse_group(str(base)), parse_group(str(other))], d_max=parse_d_max_filter("10"))
+    assert rows[1].episodes == 4 and set(rows[1].per_d_max) == {10}
+    assert (rows[0].successes, rows[1].successes, rows[1].only_base, rows[1].only_this) == ((2,), (1,), 1, 0)
+    with pytest.raises(EvalConfigError, match="share no episode at d_max 5"):
+        compare_groups([parse_group(str(base)), parse_group(str(other))], d_max={5})
+    for bad in ("x", "", "-1"):
+        with pytest.raises(EvalConfigError, match="--d-max"):
+            parse_d_max_filter(bad)
+    out = subprocess.run([sys.executable, "-m", "cloudedge", "eval", "compare", "--d-max", "0", str(base), str(other),
+                          "--json"], capture_output=True, text=True, timeout=60)
+    assert out.returncode == 0, out.stderr
+    assert [r["successes"] for r in json.loads(out.stdout)] == [[2], [3]]
+
+
 def test_paired_counts_per_suite_add_up_and_list_in_suite_order(tmp_path: Path) -> None:
     base = _write(tmp_path / "base", [True, False, False, True], suite="long")
     _write(base, [True, True, False], suite="spatial")

@@ -59,6 +59,18 @@ def test_counts_closes_near_ones_medians_and_bias_per_head_and_task(tmp_path: Pa
     assert table.index("| goal/a | A #0") < table.index("| goal/a | B #0") < table.index("| goal/b | A #0")
 
 
+def test_a_d_max_filter_keeps_only_those_episodes(tmp_path: Path) -> None:
+    a = _write(tmp_path / "a", [("goal/a", True, _close(0.01, 0.0, 0.0)), ("goal/a", False, _NO_CLOSE)])
+    with open(a / "results.jsonl") as fh:
+        recs = [json.loads(line) for line in fh]
+    recs[1]["d_max"] = 40
+    (a / "results.jsonl").write_text("".join(json.dumps(r) + "\n" for r in recs))
+    [row] = task_landings([parse_group(str(a))], d_max={40})
+    assert (row.episodes, row.closes, row.successes) == (1, 0, 0)
+    [row] = task_landings([parse_group(str(a))])
+    assert (row.episodes, row.closes, row.successes) == (2, 1, 1)
+
+
 def test_records_without_a_pick_grasp_summary_are_refused(tmp_path: Path) -> None:
     old = _write(tmp_path / "old", [("goal/a", False, None), ("goal/a", False, _PUSH)])
     with pytest.raises(EvalConfigError, match="no paired pick episode has a grasp summary"):
