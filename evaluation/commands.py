@@ -134,7 +134,9 @@ def _register_compare(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--landing", action="store_true",
                    help="also, per task and head, where the first closes of the paired pick episodes land: "
                         "how many closed, how many within 2.5 cm of the target, the median distance and the "
-                        "median target - hand offset (evaluation/landing.py; JSON: each row's 'landing')")
+                        "median target - hand offset; and how many lifted the target, let it go and did not "
+                        "finish, released how far from the place site (evaluation/landing.py; JSON: each row's "
+                        "'landing')")
     p.add_argument("--d-max", default=None,
                    help="comma-separated d_max values: compare only the episodes at these (default: every d_max "
                         "the heads share), e.g. --d-max 0 for the synchronous episodes' --landing")

@@ -1,9 +1,13 @@
-"""Where each head's first grasps land, task by task.
+"""Where each head's first grasps land and where its lifted targets are let go, task by task.
 
 `cloudedge eval compare --landing` reads, for every head and task, the first close of each paired
 pick episode (evaluation/grasp.py's ground truth): how many episodes closed at all, how many of
 those first closes were within NEAR_M of the target, the median distance from it, and the per-axis
-median of the target's offset from the hand (target − EE, world x and y).  A task one head solves
+median of the target's offset from the hand (target − EE, world x and y).  Then the place phase: how
+many episodes lifted the target, how many of those let it go and did not finish (the grasp
+category "lifted"), and for those the median distance of the target from the place site at the
+first release (a head that drops the cube soon after the lift, far from the plate, fails
+differently from one that misses the grasp).  A task one head solves
 and another does not can be the same landing with a bias added, a wider scatter, or closes
 withheld; the suite-level grasp table of `eval report` pools the tasks and cannot tell these apart
 (the thirty-seventh session's question about `pick_cube_in_front_of_bowl_onto_plate`,
@@ -36,6 +40,9 @@ class TaskLanding:
     near: int  # first closes within NEAR_M of the target (xy)
     median_cm: float | None  # median xy distance of the first close from the target; None for no close
     offset_median_cm: tuple[float, float] | None  # per-axis median of target − hand at the first close
+    lifted: int = 0  # episodes that lifted the target (LIFTED_M)
+    dropped: int = 0  # of those, failed ones that opened after the lift (grasp category "lifted")
+    release_site_median_cm: float | None = None  # of the dropped, target from the place site at the first release
 
     @property
     def label(self) -> str:
@@ -45,7 +52,8 @@ class TaskLanding:
         return {"group": self.group, "head": self.head, "task": self.task, "episodes": self.episodes,
                 "successes": self.successes, "closes": self.closes, "near": self.near,
                 "median_cm": self.median_cm,
-                "offset_median_cm": None if self.offset_median_cm is None else list(self.offset_median_cm)}
+                "offset_median_cm": None if self.offset_median_cm is None else list(self.offset_median_cm),
+                "lifted": self.lifted, "dropped": self.dropped, "release_site_median_cm": self.release_site_median_cm}
 
 
 def task_landings(groups: Sequence[Group], method: str | None = None,
@@ -53,7 +61,7 @@ def task_landings(groups: Sequence[Group], method: str | None = None,
     """Every head of every group, every task, on the episodes every head of every group finished (as
     compare_groups counts them, d_max filter included) whose records of all heads carry a pick's grasp
     summary."""
-    from evaluation.grasp import NEAR_M
+    from evaluation.grasp import LIFTED_M, NEAR_M, classify
 
     if not groups:
         raise EvalConfigError("--landing needs at least one results dir or group")
@@ -73,12 +81,17 @@ def task_landings(groups: Sequence[Group], method: str | None = None,
                 firsts = [r["grasp"]["first_close"] for r in recs if r["grasp"].get("first_close")]
                 dists = [f["target_xy_m"] for f in firsts]
                 offsets = [f["offset_xy_m"] for f in firsts if "offset_xy_m" in f]
+                dropped = [r for r in recs if classify(bool(r["success"]), r["grasp"]) == "lifted"]
+                releases = [r["grasp"]["first_release"]["site_xy_m"] for r in dropped
+                            if r["grasp"].get("first_release")]
                 out.append(TaskLanding(
                     group.name, i, task, len(recs), sum(bool(r["success"]) for r in recs), len(firsts),
                     sum(d <= NEAR_M for d in dists),
                     round(100.0 * statistics.median(dists), 2) if dists else None,
                     (round(100.0 * statistics.median(o[0] for o in offsets), 2),
-                     round(100.0 * statistics.median(o[1] for o in offsets), 2)) if offsets else None))
+                     round(100.0 * statistics.median(o[1] for o in offsets), 2)) if offsets else None,
+                    sum(r["grasp"]["target_lift_max_m"] >= LIFTED_M for r in recs), len(dropped),
+                    round(100.0 * statistics.median(releases), 2) if releases else None))
     return out
 
 
@@ -89,13 +102,14 @@ def format_task_landings(rows: Sequence[TaskLanding]) -> str:
     def cm(v: float | None) -> str:
         return "–" if v is None else f"{v:.1f} cm"
 
-    lines = ["Where the first closes land, per task (paired pick episodes; target − hand in world x, y: x away "
-             "from the robot's base, y to its left; evaluation/grasp.py):", "",
+    lines = ["Where the first closes land and the lifted targets are let go, per task (paired pick episodes; "
+             "target − hand in world x, y: x away from the robot's base, y to its left; evaluation/grasp.py):", "",
              f"| task | head | pick episodes | successes | closed | first close within {NEAR_M * 100:.1f} cm "
-             "| first close from target, median | target − hand x / y, median |",
-             "|---|---|---|---|---|---|---|---|"]
+             "| first close from target, median | target − hand x / y, median | lifted the target "
+             "| let it go, did not finish | those: target from the place site at the release, median |",
+             "|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in sorted(rows, key=lambda r: r.task):
         bias = "–" if r.offset_median_cm is None else f"{r.offset_median_cm[0]:+.1f} / {r.offset_median_cm[1]:+.1f} cm"
         lines.append(f"| {r.task} | {r.label} | {r.episodes} | {r.successes} | {r.closes} | {r.near} | "
-                     f"{cm(r.median_cm)} | {bias} |")
+                     f"{cm(r.median_cm)} | {bias} | {r.lifted} | {r.dropped} | {cm(r.release_site_median_cm)} |")
     return "\n".join(lines)

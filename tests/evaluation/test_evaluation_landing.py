@@ -53,10 +53,26 @@ def test_counts_closes_near_ones_medians_and_bias_per_head_and_task(tmp_path: Pa
     assert (rb.episodes, rb.closes, rb.near, rb.median_cm, rb.offset_median_cm) == (3, 0, 0, None, None)
     assert by[("A", "goal/b")].near == 0 and by[("B", "goal/b")].near == 1  # 3 cm > 2.5 cm; 2 cm within
     table = format_task_landings(rows)
-    assert "| goal/a | A #0 | 3 | 1 | 2 | 1 | 3.0 cm | -2.5 / +1.5 cm |" in table
-    assert "| goal/a | B #0 | 3 | 0 | 0 | 0 | – | – |" in table
+    assert "| goal/a | A #0 | 3 | 1 | 2 | 1 | 3.0 cm | -2.5 / +1.5 cm | 0 | 0 | – |" in table
+    assert "| goal/a | B #0 | 3 | 0 | 0 | 0 | – | – | 0 | 0 | – |" in table
     # rows of one task keep the groups' order
     assert table.index("| goal/a | A #0") < table.index("| goal/a | B #0") < table.index("| goal/b | A #0")
+
+
+def test_counts_lifts_and_drops_and_the_release_distance_from_the_place_site(tmp_path: Path) -> None:
+    def lifted(site_m: float | None) -> dict[str, Any]:
+        g = _close(0.01, 0.0, 0.0) | {"target_lift_max_m": 0.12}
+        g["first_release"] = None if site_m is None else {"site_xy_m": site_m, "offset_xy_m": [0.0, 0.0]}
+        return g
+
+    # a success that lifted; two drops (released 10 and 30 cm from the site); one lifted, never opened
+    a = _write(tmp_path / "a", [("goal/a", True, lifted(0.01)), ("goal/a", False, lifted(0.10)),
+                                ("goal/a", False, lifted(0.30)), ("goal/a", False, lifted(None) | {"opens_after_lift": 0}),
+                                ("goal/a", False, _close(0.01, 0.0, 0.0))])
+    [row] = task_landings([parse_group(f"A={a}")])
+    assert (row.lifted, row.dropped, row.release_site_median_cm) == (4, 2, pytest.approx(20.0))
+    assert row.to_dict()["dropped"] == 2
+    assert "| 4 | 2 | 20.0 cm |" in format_task_landings([row])
 
 
 def test_a_d_max_filter_keeps_only_those_episodes(tmp_path: Path) -> None:
@@ -84,9 +100,10 @@ def test_cli_prints_the_landing_table_and_puts_each_groups_heads_in_the_json(tmp
     cmd = [sys.executable, "-m", "cloudedge", "eval", "compare", "--landing", f"A={a1},{a2}", f"B={b}"]
     out = subprocess.run(cmd, capture_output=True, text=True, timeout=60)
     assert out.returncode == 0, out.stderr
-    assert "| goal/a | A #1 | 1 | 0 | 1 | 0 | 4.0 cm | +4.0 / +0.0 cm |" in out.stdout
+    assert "| goal/a | A #1 | 1 | 0 | 1 | 0 | 4.0 cm | +4.0 / +0.0 cm | 0 | 0 | – |" in out.stdout
     out = subprocess.run(cmd + ["--json"], capture_output=True, text=True, timeout=60)
     rows = json.loads(out.stdout)
     assert [x["head"] for x in rows[0]["landing"]] == [0, 1]
     assert rows[1]["landing"] == [{"group": "B", "head": 0, "task": "goal/a", "episodes": 1, "successes": 0,
-                                   "closes": 0, "near": 0, "median_cm": None, "offset_median_cm": None}]
+                                   "closes": 0, "near": 0, "median_cm": None, "offset_median_cm": None,
+                                   "lifted": 0, "dropped": 0, "release_site_median_cm": None}]
