@@ -25,6 +25,7 @@ from evaluation.errors import EvalConfigError
 from evaluation.grasp_pairs import is_pick_record
 
 _TASK = EPISODE_FIELDS.index("task")
+ALL_TASKS = "all pick tasks"  # the task of each head's pooled row (when there is more than one task)
 
 
 @dataclass(frozen=True)
@@ -58,11 +59,9 @@ class TaskLanding:
 
 def task_landings(groups: Sequence[Group], method: str | None = None,
                   d_max: Collection[int] | None = None) -> list[TaskLanding]:
-    """Every head of every group, every task, on the episodes every head of every group finished (as
-    compare_groups counts them, d_max filter included) whose records of all heads carry a pick's grasp
-    summary."""
-    from evaluation.grasp import LIFTED_M, NEAR_M, classify
-
+    """Every head of every group, every task (then, with more than one task, every pick task pooled as
+    ALL_TASKS), on the episodes every head of every group finished (as compare_groups counts them,
+    d_max filter included) whose records of all heads carry a pick's grasp summary."""
     if not groups:
         raise EvalConfigError("--landing needs at least one results dir or group")
     records = [[load_head_records(h, method, d_max) for h in g.heads] for g in groups]
@@ -76,27 +75,33 @@ def task_landings(groups: Sequence[Group], method: str | None = None,
     out = []
     for group, group_heads in zip(groups, records):
         for i, head in enumerate(group_heads):
-            for task in tasks:
-                recs = [head[k] for k in picks if k[_TASK] == task]
-                firsts = [r["grasp"]["first_close"] for r in recs if r["grasp"].get("first_close")]
-                dists = [f["target_xy_m"] for f in firsts]
-                offsets = [f["offset_xy_m"] for f in firsts if "offset_xy_m" in f]
-                dropped = [r for r in recs if classify(bool(r["success"]), r["grasp"]) == "lifted"]
-                releases = [r["grasp"]["first_release"]["site_xy_m"] for r in dropped
-                            if r["grasp"].get("first_release")]
-                out.append(TaskLanding(
-                    group.name, i, task, len(recs), sum(bool(r["success"]) for r in recs), len(firsts),
-                    sum(d <= NEAR_M for d in dists),
-                    round(100.0 * statistics.median(dists), 2) if dists else None,
-                    (round(100.0 * statistics.median(o[0] for o in offsets), 2),
-                     round(100.0 * statistics.median(o[1] for o in offsets), 2)) if offsets else None,
-                    sum(r["grasp"]["target_lift_max_m"] >= LIFTED_M for r in recs), len(dropped),
-                    round(100.0 * statistics.median(releases), 2) if releases else None))
+            for task in tasks + ([ALL_TASKS] if len(tasks) > 1 else []):
+                recs = [head[k] for k in picks if task in (ALL_TASKS, k[_TASK])]
+                out.append(_landing(group.name, i, task, recs))
     return out
 
 
+def _landing(group: str, head: int, task: str, recs: Sequence[dict[str, Any]]) -> TaskLanding:
+    """One head's TaskLanding over these pick records."""
+    from evaluation.grasp import LIFTED_M, NEAR_M, classify
+
+    def cm(values: Sequence[float]) -> float:
+        return round(100.0 * statistics.median(values), 2)
+
+    firsts = [r["grasp"]["first_close"] for r in recs if r["grasp"].get("first_close")]
+    dists = [f["target_xy_m"] for f in firsts]
+    offsets = [f["offset_xy_m"] for f in firsts if "offset_xy_m" in f]
+    dropped = [r for r in recs if classify(bool(r["success"]), r["grasp"]) == "lifted"]
+    releases = [r["grasp"]["first_release"]["site_xy_m"] for r in dropped if r["grasp"].get("first_release")]
+    return TaskLanding(group, head, task, len(recs), sum(bool(r["success"]) for r in recs), len(firsts),
+                       sum(d <= NEAR_M for d in dists), cm(dists) if dists else None,
+                       (cm([o[0] for o in offsets]), cm([o[1] for o in offsets])) if offsets else None,
+                       sum(r["grasp"]["target_lift_max_m"] >= LIFTED_M for r in recs), len(dropped),
+                       cm(releases) if releases else None)
+
+
 def format_task_landings(rows: Sequence[TaskLanding]) -> str:
-    """One markdown table, a row per task and head."""
+    """One markdown table, a row per task and head, the pooled rows last."""
     from evaluation.grasp import NEAR_M
 
     def cm(v: float | None) -> str:
@@ -108,7 +113,7 @@ def format_task_landings(rows: Sequence[TaskLanding]) -> str:
              "| first close from target, median | target − hand x / y, median | lifted the target "
              "| let it go, did not finish | those: target from the place site at the release, median |",
              "|---|---|---|---|---|---|---|---|---|---|---|"]
-    for r in sorted(rows, key=lambda r: r.task):
+    for r in sorted(rows, key=lambda r: (r.task == ALL_TASKS, r.task)):
         bias = "–" if r.offset_median_cm is None else f"{r.offset_median_cm[0]:+.1f} / {r.offset_median_cm[1]:+.1f} cm"
         lines.append(f"| {r.task} | {r.label} | {r.episodes} | {r.successes} | {r.closes} | {r.near} | "
                      f"{cm(r.median_cm)} | {bias} | {r.lifted} | {r.dropped} | {cm(r.release_site_median_cm)} |")

@@ -12,7 +12,7 @@ import pytest
 
 from evaluation.compare import parse_group
 from evaluation.errors import EvalConfigError
-from evaluation.landing import format_task_landings, task_landings
+from evaluation.landing import ALL_TASKS, format_task_landings, task_landings
 
 
 def _close(dist_m: float, dx_m: float, dy_m: float) -> dict[str, Any]:
@@ -55,8 +55,11 @@ def test_counts_closes_near_ones_medians_and_bias_per_head_and_task(tmp_path: Pa
     table = format_task_landings(rows)
     assert "| goal/a | A #0 | 3 | 1 | 2 | 1 | 3.0 cm | -2.5 / +1.5 cm | 0 | 0 | – |" in table
     assert "| goal/a | B #0 | 3 | 0 | 0 | 0 | – | – | 0 | 0 | – |" in table
-    # rows of one task keep the groups' order
+    # rows of one task keep the groups' order; each head's pooled row comes last
     assert table.index("| goal/a | A #0") < table.index("| goal/a | B #0") < table.index("| goal/b | A #0")
+    pooled = by[("A", ALL_TASKS)]
+    assert (pooled.episodes, pooled.closes, pooled.near, pooled.median_cm) == (4, 3, 1, pytest.approx(3.0))
+    assert table.index(f"| {ALL_TASKS} | A #0 | 4 | 1 | 3 | 1 | 3.0 cm |") > table.index("| goal/b | B #0")
 
 
 def test_counts_lifts_and_drops_and_the_release_distance_from_the_place_site(tmp_path: Path) -> None:
