@@ -3,15 +3,14 @@
 `cloudedge eval compare --landing` reads, for every head and task, the first close of each paired
 pick episode (evaluation/grasp.py's ground truth): how many episodes closed at all, how many of
 those first closes were within NEAR_M of the target, the median distance from it, and the per-axis
-median of the target's offset from the hand (target − EE, world x and y).  Then the place phase: how
-many episodes lifted the target, how many of those let it go and did not finish (the grasp
-category "lifted"), and for those the median distance of the target from the place site at the
-first release (a head that drops the cube soon after the lift, far from the plate, fails
-differently from one that misses the grasp).  A task one head solves
+median of the target's offset from the hand (target − EE, world x and y).  A task one head solves
 and another does not can be the same landing with a bias added, a wider scatter, or closes
-withheld; the suite-level grasp table of `eval report` pools the tasks and cannot tell these apart
-(the thirty-seventh session's question about `pick_cube_in_front_of_bowl_onto_plate`,
-docs/training.md)."""
+withheld; the suite-level grasp table of `eval report` pools the tasks and cannot tell these apart.
+Then the place phase: how many episodes lifted the target, how many of those let it go and did not
+finish (the grasp category "lifted"), and for those the median distance of the target from the
+place site at the first release: a head that drops the cube soon after the lift, far from the
+plate, fails differently from one that misses the grasp (the thirty-seventh session's reading of
+the paired-frame window, docs/training.md, "Where the window acts")."""
 
 from __future__ import annotations
 
@@ -30,7 +29,7 @@ ALL_TASKS = "all pick tasks"  # the task of each head's pooled row (when there i
 
 @dataclass(frozen=True)
 class TaskLanding:
-    """One head's first closes on one task's paired pick episodes."""
+    """One head's first closes and lifts on one task's paired pick episodes (or all of them, ALL_TASKS)."""
 
     group: str
     head: int  # index of the head in its group
@@ -41,9 +40,9 @@ class TaskLanding:
     near: int  # first closes within NEAR_M of the target (xy)
     median_cm: float | None  # median xy distance of the first close from the target; None for no close
     offset_median_cm: tuple[float, float] | None  # per-axis median of target − hand at the first close
-    lifted: int = 0  # episodes that lifted the target (LIFTED_M)
-    dropped: int = 0  # of those, failed ones that opened after the lift (grasp category "lifted")
-    release_site_median_cm: float | None = None  # of the dropped, target from the place site at the first release
+    lifted: int  # episodes that lifted the target (LIFTED_M)
+    dropped: int  # of those, failed ones that opened after the lift (grasp category "lifted")
+    release_site_median_cm: float | None  # of the dropped, target from the place site at the first release
 
     @property
     def label(self) -> str:
