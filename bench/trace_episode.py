@@ -133,8 +133,8 @@ def carry_opens(log: list[dict[str, Any]], ages: list[int], split_k: int = 20) -
     """While the target is lifted (evaluation.grasp.LIFTED_M above where it started) and farther than
     CARRY_SITE_M from the place site in xy, how many steps executed an open command, split by the age k
     of the cloud feature they were planned with: {"k<=S": [opens, steps], "k>S": [opens, steps]}.  An
-    open there drops the cube; a head that opens more often on older features has learned the phase
-    of the task from the stale frame (docs/training.md, "Where the window acts")."""
+    open there drops the cube; the W = 21 heads do it several times as often on features older than
+    their window (docs/training.md, "Where the window acts")."""
     from evaluation.grasp import LIFTED_M
 
     out = {f"k<={split_k}": [0, 0], f"k>{split_k}": [0, 0]}
