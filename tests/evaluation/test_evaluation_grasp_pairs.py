@@ -13,31 +13,22 @@ import pytest
 from evaluation.compare import parse_group
 from evaluation.errors import EvalConfigError
 from evaluation.grasp_pairs import format_grasp_transitions, grasp_transitions
+from grasp_records import NO_CLOSE, PUSH, write_grasp_records
 
-_NO_CLOSE = {"goal": "PickPlace", "target": "red_cube", "target_lift_max_m": 0.0, "first_close": None}
 _MISSED = {"goal": "PickPlace", "target": "red_cube", "target_lift_max_m": 0.0,
            "first_close": {"nearest": "red_cube", "target_xy_m": 0.06}}
-_PUSH = {"goal": "PushTo", "target": "red_cube", "target_lift_max_m": 0.0, "first_close": None}
 
 
 def _write(d: Path, episodes: list[tuple[bool, dict[str, Any] | None]]) -> Path:
-    d.mkdir(parents=True, exist_ok=True)
-    with open(d / "results.jsonl", "w") as fh:
-        for e, (ok, grasp) in enumerate(episodes):
-            rec: dict[str, Any] = {"method": "cloudedge", "suite": "goal", "task": "goal/t", "d_max": 0,
-                                   "seed": 0, "episode": e, "success": ok}
-            if grasp is not None:
-                rec["grasp"] = grasp
-            fh.write(json.dumps(rec) + "\n")
-    return d
+    return write_grasp_records(d, [("goal/t", ok, grasp) for ok, grasp in episodes])
 
 
 def test_counts_each_pair_of_categories_and_leaves_out_pushes_and_old_records(tmp_path: Path) -> None:
     # episodes 0-3 picks; 4 a push (left out); 5 has no grasp summary in the base (left out)
-    base = _write(tmp_path / "base", [(True, _MISSED), (False, _MISSED), (False, _MISSED), (False, _NO_CLOSE),
-                                      (False, _PUSH), (False, None)])
-    new = _write(tmp_path / "new", [(False, _NO_CLOSE), (False, _NO_CLOSE), (True, _MISSED), (False, _NO_CLOSE),
-                                    (True, _PUSH), (True, _MISSED)])
+    base = _write(tmp_path / "base", [(True, _MISSED), (False, _MISSED), (False, _MISSED), (False, NO_CLOSE),
+                                      (False, PUSH), (False, None)])
+    new = _write(tmp_path / "new", [(False, NO_CLOSE), (False, NO_CLOSE), (True, _MISSED), (False, NO_CLOSE),
+                                    (True, PUSH), (True, _MISSED)])
     [t] = grasp_transitions([parse_group(f"old={base}"), parse_group(f"new={new}")])
     assert t.episodes == 4 and t.base == "old" and t.name == "new"
     assert t.counts == {("success", "no_close"): 1, ("missed", "no_close"): 1, ("missed", "success"): 1,
@@ -52,8 +43,8 @@ def test_counts_each_pair_of_categories_and_leaves_out_pushes_and_old_records(tm
 def test_groups_pair_head_by_head_and_unequal_groups_are_refused(tmp_path: Path) -> None:
     a1 = _write(tmp_path / "a1", [(False, _MISSED)])
     a2 = _write(tmp_path / "a2", [(True, _MISSED)])
-    b1 = _write(tmp_path / "b1", [(False, _NO_CLOSE)])
-    b2 = _write(tmp_path / "b2", [(False, _NO_CLOSE)])
+    b1 = _write(tmp_path / "b1", [(False, NO_CLOSE)])
+    b2 = _write(tmp_path / "b2", [(False, NO_CLOSE)])
     [t] = grasp_transitions([parse_group(f"A={a1},{a2}"), parse_group(f"B={b1},{b2}")])
     assert t.counts == {("missed", "no_close"): 1, ("success", "no_close"): 1}  # a1-b1, a2-b2, not a1-b2
     with pytest.raises(EvalConfigError, match="as many heads as the base"):
@@ -65,7 +56,7 @@ def test_groups_pair_head_by_head_and_unequal_groups_are_refused(tmp_path: Path)
 
 def test_cli_prints_the_cross_table_and_puts_it_in_the_json(tmp_path: Path) -> None:
     base = _write(tmp_path / "base", [(True, _MISSED), (False, _MISSED)])
-    new = _write(tmp_path / "new", [(False, _NO_CLOSE), (True, _MISSED)])
+    new = _write(tmp_path / "new", [(False, NO_CLOSE), (True, _MISSED)])
     cmd = [sys.executable, "-m", "cloudedge", "eval", "compare", "--grasp", f"old={base}", f"new={new}"]
     out = subprocess.run(cmd, capture_output=True, text=True, timeout=60)
     assert out.returncode == 0, out.stderr

@@ -13,6 +13,7 @@ import pytest
 from evaluation.compare import parse_group
 from evaluation.errors import EvalConfigError
 from evaluation.landing import ALL_TASKS, format_task_landings, task_landings
+from grasp_records import NO_CLOSE, PUSH, write_grasp_records as _write
 
 
 def _close(dist_m: float, dx_m: float, dy_m: float) -> dict[str, Any]:
@@ -20,30 +21,14 @@ def _close(dist_m: float, dx_m: float, dy_m: float) -> dict[str, Any]:
             "first_close": {"nearest": "red_cube", "target_xy_m": dist_m, "offset_xy_m": [dx_m, dy_m]}}
 
 
-_NO_CLOSE = {"goal": "PickPlace", "target": "red_cube", "target_lift_max_m": 0.0, "first_close": None}
-_PUSH = {"goal": "PushTo", "target": "red_cube", "target_lift_max_m": 0.0, "first_close": None}
-
-
-def _write(d: Path, episodes: list[tuple[str, bool, dict[str, Any] | None]]) -> Path:
-    d.mkdir(parents=True, exist_ok=True)
-    with open(d / "results.jsonl", "w") as fh:
-        for e, (task, ok, grasp) in enumerate(episodes):
-            rec: dict[str, Any] = {"method": "cloudedge", "suite": "goal", "task": task, "d_max": 0,
-                                   "seed": 0, "episode": e, "success": ok}
-            if grasp is not None:
-                rec["grasp"] = grasp
-            fh.write(json.dumps(rec) + "\n")
-    return d
-
-
 def test_counts_closes_near_ones_medians_and_bias_per_head_and_task(tmp_path: Path) -> None:
     # goal/a: episodes 0-2; goal/b: 3; 4 a push and 5 without a grasp summary in one head (both left out)
     a = _write(tmp_path / "a", [("goal/a", True, _close(0.01, -0.01, 0.0)), ("goal/a", False, _close(0.05, -0.04, 0.03)),
-                                ("goal/a", False, _NO_CLOSE), ("goal/b", False, _close(0.03, 0.02, -0.02)),
-                                ("goal/a", False, _PUSH), ("goal/a", True, _close(0.0, 0.0, 0.0))])
-    b = _write(tmp_path / "b", [("goal/a", False, _NO_CLOSE), ("goal/a", False, _NO_CLOSE),
-                                ("goal/a", False, _NO_CLOSE), ("goal/b", True, _close(0.02, 0.01, 0.01)),
-                                ("goal/a", True, _PUSH), ("goal/a", True, None)])
+                                ("goal/a", False, NO_CLOSE), ("goal/b", False, _close(0.03, 0.02, -0.02)),
+                                ("goal/a", False, PUSH), ("goal/a", True, _close(0.0, 0.0, 0.0))])
+    b = _write(tmp_path / "b", [("goal/a", False, NO_CLOSE), ("goal/a", False, NO_CLOSE),
+                                ("goal/a", False, NO_CLOSE), ("goal/b", True, _close(0.02, 0.01, 0.01)),
+                                ("goal/a", True, PUSH), ("goal/a", True, None)])
     rows = task_landings([parse_group(f"A={a}"), parse_group(f"B={b}")])
     by = {(r.group, r.task): r for r in rows}
     ra = by[("A", "goal/a")]
@@ -79,7 +64,7 @@ def test_counts_lifts_and_drops_and_the_release_distance_from_the_place_site(tmp
 
 
 def test_a_d_max_filter_keeps_only_those_episodes(tmp_path: Path) -> None:
-    a = _write(tmp_path / "a", [("goal/a", True, _close(0.01, 0.0, 0.0)), ("goal/a", False, _NO_CLOSE)])
+    a = _write(tmp_path / "a", [("goal/a", True, _close(0.01, 0.0, 0.0)), ("goal/a", False, NO_CLOSE)])
     with open(a / "results.jsonl") as fh:
         recs = [json.loads(line) for line in fh]
     recs[1]["d_max"] = 40
@@ -91,7 +76,7 @@ def test_a_d_max_filter_keeps_only_those_episodes(tmp_path: Path) -> None:
 
 
 def test_records_without_a_pick_grasp_summary_are_refused(tmp_path: Path) -> None:
-    old = _write(tmp_path / "old", [("goal/a", False, None), ("goal/a", False, _PUSH)])
+    old = _write(tmp_path / "old", [("goal/a", False, None), ("goal/a", False, PUSH)])
     with pytest.raises(EvalConfigError, match="no paired pick episode has a grasp summary"):
         task_landings([parse_group(str(old))])
 
@@ -99,7 +84,7 @@ def test_records_without_a_pick_grasp_summary_are_refused(tmp_path: Path) -> Non
 def test_cli_prints_the_landing_table_and_puts_each_groups_heads_in_the_json(tmp_path: Path) -> None:
     a1 = _write(tmp_path / "a1", [("goal/a", True, _close(0.01, 0.0, -0.01))])
     a2 = _write(tmp_path / "a2", [("goal/a", False, _close(0.04, 0.04, 0.0))])
-    b = _write(tmp_path / "b", [("goal/a", False, _NO_CLOSE)])
+    b = _write(tmp_path / "b", [("goal/a", False, NO_CLOSE)])
     cmd = [sys.executable, "-m", "cloudedge", "eval", "compare", "--landing", f"A={a1},{a2}", f"B={b}"]
     out = subprocess.run(cmd, capture_output=True, text=True, timeout=60)
     assert out.returncode == 0, out.stderr
