@@ -131,10 +131,11 @@ def main(argv: list[str] | None = None) -> int:
         z_kp = torch.zeros(1, edge_keypoint_dim(edge.cfg))  # keypoints: made by edge_z
         tail = edge.model.head.edge_tail  # the head's encoder tail (model.edge_tail_blocks) is head work
         ht = torch.from_numpy(h[:1])
+        age = torch.zeros(1, dtype=torch.long)  # read by a head with model.feature_age_max_steps only
 
         def head_only() -> None:
             with torch.inference_mode():
-                edge.model.act(ht, torch.cat([z_enc if tail is None else tail(z_enc), z_kp], dim=1), None)
+                edge.model.act(ht, torch.cat([z_enc if tail is None else tail(z_enc), z_kp], dim=1), None, age)
 
         head_stats = _time(head_only, args.iters)
     result = {"machine": machine_info(), "source": source, "head": edge.cfg.head, "edge_encoder": edge.cfg.edge_encoder,

@@ -33,7 +33,8 @@ GRIPPER = 6  # action channel: < 0 open, >= 0 close
 
 
 class Actor(Protocol):
-    def act(self, h: np.ndarray, z: Sequence[np.ndarray] | None, proprio: Sequence[np.ndarray]) -> np.ndarray: ...
+    def act(self, h: np.ndarray, z: Sequence[np.ndarray] | None, proprio: Sequence[np.ndarray],
+            age_steps: Sequence[int] | None = None) -> np.ndarray: ...
 
 
 def hover_steps(log: Sequence[dict[str, Any]], radius_m: float, dz_m: float, open_fingers_m: float) -> list[int]:
@@ -64,7 +65,8 @@ def counterfactual(actor: Actor, trace: Sequence[dict[str, Any]], steps: Sequenc
             out[k] = {"steps": 0}
             continue
         z = [by_t[t]["z"] for t in use] if by_t[use[0]]["z"] is not None else None
-        chunks = actor.act(np.stack([by_t[t - k]["h"] for t in use]), z, [by_t[t]["proprio"] for t in use])
+        ages = [t - by_t[t - k]["src"] for t in use]  # h's age at t: query t − k's own age plus k
+        chunks = actor.act(np.stack([by_t[t - k]["h"] for t in use]), z, [by_t[t]["proprio"] for t in use], ages)
         g = chunks[:, :, GRIPPER]
         out[k] = {"steps": len(use), "close_now": int((g[:, 0] >= 0).sum()), "grip0_mean": float(g[:, 0].mean()),
                   "close_in_chunk": int((g.max(1) >= 0).sum())}

@@ -113,7 +113,7 @@ class FeatureCheckActor:
     def reset(self) -> None:
         pass
 
-    def act(self, message: Any, token: int, obs: dict[str, np.ndarray]) -> np.ndarray:
+    def act(self, message: Any, token: int, obs: dict[str, np.ndarray], age_steps: int) -> np.ndarray:
         import numpy as np
 
         if not np.isfinite(message.features).all():  # the runner's validation makes this unreachable

@@ -2,7 +2,8 @@
 
 * `HeadActor` (CloudEdge): every tick runs v_ψ on the current image and g_φ(h, z_t) with the
   newest feature h, and executes the first action of the predicted chunk — the paper's
-  deployment protocol (§3.4): no blocking, no temporal alignment.
+  deployment protocol (§3.4): no blocking, no temporal alignment.  A head trained with the
+  feature's age (model.feature_age_max_steps) is also given h's age in control steps.
 * `ChunkPlayer` (single-path baseline): plays the newest action chunk from the cloud in
   order, one action per tick, starting over when a newer chunk arrives; an exhausted chunk
   holds still (the conventional design waits for the cloud).
@@ -23,8 +24,9 @@ class Actor(Protocol):
 
     def reset(self) -> None: ...
 
-    def act(self, message: Any, token: int, obs: dict[str, np.ndarray]) -> np.ndarray | None:
-        """The 7-D action for this tick, or None if it has nothing to execute (hold)."""
+    def act(self, message: Any, token: int, obs: dict[str, np.ndarray], age_steps: int) -> np.ndarray | None:
+        """The 7-D action for this tick, or None if it has nothing to execute (hold).  `age_steps`:
+        how many control steps older the message's source frame is than `obs` (>= 0)."""
         ...
 
 
@@ -39,8 +41,8 @@ class HeadActor:
     def reset(self) -> None:
         pass
 
-    def act(self, message: Feature, token: int, obs: dict[str, np.ndarray]) -> np.ndarray:
-        chunk = self.policy.act(message.features, obs["agentview"], obs["wrist"], obs["proprio"])
+    def act(self, message: Feature, token: int, obs: dict[str, np.ndarray], age_steps: int) -> np.ndarray:
+        chunk = self.policy.act(message.features, obs["agentview"], obs["wrist"], obs["proprio"], age_steps)
         return np.asarray(chunk[0], dtype=np.float32)
 
 
@@ -56,7 +58,7 @@ class ChunkPlayer:
         self._token = -1
         self._index = 0
 
-    def act(self, message: Action, token: int, obs: dict[str, np.ndarray]) -> np.ndarray | None:
+    def act(self, message: Action, token: int, obs: dict[str, np.ndarray], age_steps: int) -> np.ndarray | None:
         if token != self._token:  # a newer chunk arrived: start it from its first action
             self._token, self._index = token, 0
         if self._index >= message.actions.shape[0]:

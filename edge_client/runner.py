@@ -277,10 +277,12 @@ class EdgeRunner:
 
             held = self._mailbox.latest()
             age_ns = None if held is None else capture_ns - held.source_stamp_ns
+            # the feature's age in control steps: frames published since its source frame (one per tick)
+            age_steps = None if held is None else max(frame_seq - held.item.source_seq, 0)
             state = monitor.update(timing.start_ns, age_ns)
             action = None
             if state is LinkState.NOMINAL:
-                action = self.actor.act(held.item, held.offers, obs)  # type: ignore[union-attr]
+                action = self.actor.act(held.item, held.offers, obs, age_steps)  # type: ignore[union-attr,arg-type]
             if action is None:
                 action = hold_action(last_grip)
             last_grip = float(action[6])
@@ -290,7 +292,7 @@ class EdgeRunner:
                 step=step, period_ns=timing.period_ns, late_ns=timing.late_ns, skipped=timing.skipped,
                 compute_ns=compute_ns, tick_ns=monotonic_ns() - timing.start_ns,
                 feature_age_ns=age_ns,
-                feature_age_steps=None if held is None else frame_seq - held.item.source_seq,
+                feature_age_steps=age_steps,
                 state=state.value, action=action.tolist(), success=bool(info["success"]),
             )
             ctx.ticks.append(record)

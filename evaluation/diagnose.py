@@ -72,10 +72,12 @@ def chunk_drift(checkpoint: Path, data: Any, frames: np.ndarray, delays: Sequenc
         fresh = make_batch(data, model.cfg, frames, None)
         p_now = model.normalize_proprio(fresh.proprio)
         z = model.edge_z(fresh.z, fresh.edge_images)
-        a0 = model.act(model.encode(fresh.tokens, fresh.lang, p_now, model.keypoints(fresh.images)), z, p_now)
+        a0 = model.act(model.encode(fresh.tokens, fresh.lang, p_now, model.keypoints(fresh.images)), z, p_now,
+                       torch.zeros(len(frames), dtype=torch.long))
         for d in delays:
             stale = make_batch(data, model.cfg, frames - d, None)
-            a = model.act(model.encode(stale.tokens, fresh.lang, p_now, model.keypoints(stale.images)), z, p_now)
+            a = model.act(model.encode(stale.tokens, fresh.lang, p_now, model.keypoints(stale.images)), z, p_now,
+                          torch.full((len(frames),), int(d)))  # h's age: d (select_states keeps step >= max delay)
             out[int(d)] = (a - a0).abs().mean(0).numpy()
     return out
 

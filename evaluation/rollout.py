@@ -203,22 +203,30 @@ class PolicyRunner:
         return h.numpy()
 
     @torch.inference_mode()
-    def act(self, h: np.ndarray, z: Sequence[np.ndarray] | None, proprio: Sequence[np.ndarray]) -> np.ndarray:
+    def act(self, h: np.ndarray, z: Sequence[np.ndarray] | None, proprio: Sequence[np.ndarray],
+            age_steps: Sequence[int] | None = None) -> np.ndarray:
         """Head: (B, T, A) denormalised action chunks in the env's [-1, 1] units."""
-        return self.executed(self.head_outputs(h, z, proprio))
+        return self.executed(self.head_outputs(h, z, proprio, age_steps))
 
     @torch.inference_mode()
-    def head_outputs(self, h: np.ndarray, z: Sequence[np.ndarray] | None, proprio: Sequence[np.ndarray]
-                     ) -> np.ndarray:
+    def head_outputs(self, h: np.ndarray, z: Sequence[np.ndarray] | None, proprio: Sequence[np.ndarray],
+                     age_steps: Sequence[int] | None = None) -> np.ndarray:
         """Head: (B, T, A) chunks in the model's normalised action units (what the L1 losses and the
-        offline D_a read); `executed` turns them into `act`'s chunks."""
+        offline D_a read); `executed` turns them into `act`'s chunks.  `age_steps`: each h's age in
+        steps (t − its source frame), read by a head with model.feature_age_max_steps (which needs it)."""
         ht = torch.from_numpy(np.asarray(h, np.float32))
         if self.cfg.head == "single":
             return in_blocks(self.model.act, ht, rows=self.block_rows).numpy()
         zt = torch.from_numpy(np.stack(z)) if z is not None and self.edge is not None else None
         p = (self.model.normalize_proprio(torch.from_numpy(np.stack(proprio).astype(np.float32)))
              if self.cfg.edge_proprio else None)
-        return in_blocks(self.model.act, ht, zt, p, rows=self.block_rows).numpy()
+        age = None
+        if self.cfg.feature_age_max_steps:
+            if age_steps is None:
+                raise EvalConfigError(f"method {self.spec.name}: its head reads the feature's age "
+                                      f"(model.feature_age_max_steps); pass age_steps")
+            age = torch.as_tensor(np.asarray(age_steps, np.int64))
+        return in_blocks(self.model.act, ht, zt, p, age, rows=self.block_rows).numpy()
 
     @torch.inference_mode()
     def executed(self, normalised: np.ndarray) -> np.ndarray:
@@ -617,13 +625,14 @@ def _answer(runner: PolicyRunner, queries: list[tuple[_Slot, int, int]]) -> None
     h_batch = np.stack([fresh[id(s)] if current else s.history.h[src] for s, _, src in queries])
     z = [s.history.feats[s.t][1] for s, _, _ in queries] if vision else None
     proprio = [s.history.obs[s.t]["proprio"] for s, _, _ in queries]
-    outs = runner.head_outputs(h_batch, z, proprio)
+    ages = [s.t - src for s, _, src in queries]  # the feature's age (k, less near the episode's start)
+    outs = runner.head_outputs(h_batch, z, proprio, ages)
     chunks = runner.executed(outs)
     stale = [i for i, (s, _, src) in enumerate(queries) if s.drift is not None and src != s.t]
     if stale:
         assert z is not None
         outs_now = runner.head_outputs(np.stack([queries[i][0].history.h[queries[i][0].t] for i in stale]),
-                                       [z[i] for i in stale], [proprio[i] for i in stale])
+                                       [z[i] for i in stale], [proprio[i] for i in stale], [0] * len(stale))
         for j, i in enumerate(stale):
             s, k, _ = queries[i]
             assert s.drift is not None

@@ -23,7 +23,7 @@ logger = logging.getLogger(__name__)
 PRESET_NAMES = ("single_path", "cloudedge", "ablate_no_vision", "ablate_large_encoder",
                 "ablate_fresh_only", "ablate_stale_only", "ablate_both", "cloudedge_edge_proprio",
                 "single_path_spatial", "cloudedge_spatial", "cloudedge_tail", "single_path_ground",
-                "cloudedge_tail_ground")
+                "cloudedge_tail_ground", "cloudedge_tail_ground_age")
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -88,6 +88,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                    help="stage 2: run a copy of the edge encoder's stride-32 stages on the frozen stride-16 maps "
                         "and fine-tune its last N blocks with the head (needs --edge-feature map16; the "
                         "cloudedge_tail preset: 1); 0: off (docs/training.md)")
+    p.add_argument("--feature-age-max-steps", type=int, default=None, metavar="N",
+                   help="stage 2: the vision head also reads the cloud feature's age in control steps, clamped "
+                        "to N (at most W - 1; the cloudedge_tail_ground_age preset: 40); 0: off, as in the paper "
+                        "(docs/training.md)")
     p.add_argument("--edge-tail-lr-scale", type=float, default=None, metavar="F",
                    help="learning rate of that tail as a fraction of the head's (default 0.1)")
     p.add_argument("--backbone-cameras", default=None, metavar="CAMS",
@@ -258,6 +262,8 @@ def _train(args: argparse.Namespace) -> int:
         model_overrides["gripper_output"] = args.gripper_output
     if args.edge_tail_blocks is not None:
         model_overrides["edge_tail_blocks"] = args.edge_tail_blocks
+    if args.feature_age_max_steps is not None:
+        model_overrides["feature_age_max_steps"] = args.feature_age_max_steps
     if args.edge_tail_lr_scale is not None:
         overrides["edge_tail_lr_scale"] = args.edge_tail_lr_scale
     if args.waypoint_weight is not None:

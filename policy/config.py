@@ -17,6 +17,9 @@ Presets (`cloudedge train --config NAME`):
   single_path_ground     `single_path` plus the grounding auxiliary on rendered reset scenes (not in the paper)
   cloudedge_tail_ground  `cloudedge_tail` on a `single_path_ground` backbone, with the auxiliary kept and
                          the paired-frame window widened to W = 41 (the shipped stage 2)
+  cloudedge_tail_ground_age
+                         `cloudedge_tail_ground` whose head also reads the cloud feature's age in control
+                         steps (model.feature_age_max_steps 40; not in the paper)
   single_path_spatial    `single_path` plus the trainable spatial-keypoint image pathway (policy/spatial.py)
   cloudedge_spatial      `cloudedge` on a `single_path_spatial` backbone
 """
@@ -119,6 +122,12 @@ class ModelConfig:
     # the action queries to the world xy of the instruction's goal object and goal site, in table
     # units (policy/grounding.py).  Trained with TrainConfig.grounding_weight on rendered reset scenes.
     grounding_aux: bool = False
+    # The cloud feature's age as an input of the vision head (off when 0; not in the paper): the edge
+    # knows how many control steps old the frame behind its newest h is (the delay protocol's k; the
+    # runtime's frame seq minus the feature's source seq), and the head reads a learned embedding of
+    # that age, clamped to this many steps.  Stage 2 trains it with age 0 on the fresh path and the
+    # drawn offset d on the stale one, so it needs TrainConfig.window - 1 >= this.
+    feature_age_max_steps: int = 0
 
     def __post_init__(self) -> None:
         for name in ("chunk_len", "action_dim", "proprio_dim", "image_size_px", "d_model", "n_layers",
@@ -162,6 +171,11 @@ class ModelConfig:
             raise ConfigError(f"edge_tail_blocks > 0 needs the vision head with edge vision and edge_feature='map16' "
                               f"(the tail runs on the frozen stride-16 maps), got head={self.head!r}, "
                               f"edge_encoder={self.edge_encoder!r}, edge_feature={self.edge_feature!r}")
+        if self.feature_age_max_steps < 0:
+            raise ConfigError(f"feature_age_max_steps={self.feature_age_max_steps} must be >= 0 (0 = off)")
+        if self.feature_age_max_steps and self.head != "vision":
+            raise ConfigError(f"feature_age_max_steps > 0 needs head='vision' (the single-path head never sees "
+                              f"stale features), got head={self.head!r}")
         if self.waypoint_aux and not self.uses_edge_vision:
             raise ConfigError("waypoint_aux=True needs the vision head with edge vision (head='vision', an "
                               "edge_encoder and edge_cameras): the waypoint is read from z_t")
@@ -263,6 +277,10 @@ class TrainConfig:
                               f"{self.waypoint_weight > 0} (got {self.model.waypoint_aux}); --waypoint-weight sets both")
         if self.stage == "single" and self.model.head != "single":
             raise ConfigError(f"stage='single' trains head='single', got model.head={self.model.head!r}")
+        if self.model.feature_age_max_steps > self.window - 1:
+            raise ConfigError(f"model.feature_age_max_steps={self.model.feature_age_max_steps} exceeds window - 1 = "
+                              f"{self.window - 1}: the ages above it would never be trained (d ~ U{{1..W-1}}); "
+                              f"use at most {self.window - 1} or a wider --window")
         if self.stage == "dualpath" and self.model.lora_rank <= 0:
             raise ConfigError("stage='dualpath' needs model.lora_rank > 0 (LoRA on the stage-1 backbone)")
 
@@ -340,6 +358,17 @@ PRESETS: dict[str, TrainConfig] = {
                                          init_from="checkpoints/single_path", steps=2000, window=SHIPPED_WINDOW,
                                          ema_decay=SHIPPED_EMA_DECAY, grounding_weight=GROUNDING_WEIGHT,
                                          grounding_suites=SHIPPED_GROUNDING_SUITES),
+    # not in the paper: the shipped recipe with the feature's age fed to the head (model.feature_age_max_steps):
+    # at d_max 40 the W = 21 heads opened the gripper on features older than their window while carrying
+    # the cube (docs/training.md, "Where the window acts"); the age lets the head learn when the stale
+    # plan's gripper phase is not to be trusted
+    "cloudedge_tail_ground_age": TrainConfig(name="cloudedge_tail_ground_age", stage="dualpath",
+                                             model=dataclasses.replace(_CLOUDEDGE, edge_feature="map16",
+                                                                       edge_tail_blocks=1, grounding_aux=True,
+                                                                       feature_age_max_steps=SHIPPED_WINDOW - 1),
+                                             init_from="checkpoints/single_path", steps=2000, window=SHIPPED_WINDOW,
+                                             ema_decay=SHIPPED_EMA_DECAY, grounding_weight=GROUNDING_WEIGHT,
+                                             grounding_suites=SHIPPED_GROUNDING_SUITES),
     "single_path_spatial": TrainConfig(name="single_path_spatial", stage="single",
                                        model=dataclasses.replace(_SINGLE, spatial_keypoints=_SPATIAL),
                                        steps=3000),

@@ -69,9 +69,10 @@ def edge_keypoint_dim(cfg: ModelConfig) -> int:
 class VisionAugmentedHead(nn.Module):
     """g_φ(h, z_t): mean-pool h over the action-dimension axis → T per-step planning embeddings (B, T, D);
     project z_t into the same width D; concatenate (broadcast over T); residual MLP → (B, T, A).
-    With `edge_proprio`, a projection of the current proprio is concatenated too, and with
+    With `edge_proprio`, a projection of the current proprio is concatenated too, with
     `edge_keypoints` a projection of the trainable wrist keypoints that PolicyModel.edge_z appends to
-    z_t (both off by default)."""
+    z_t, and with `feature_age_max_steps` a learned embedding of h's age in control steps (all off by
+    default)."""
 
     def __init__(self, cfg: ModelConfig) -> None:
         super().__init__()
@@ -91,7 +92,9 @@ class VisionAugmentedHead(nn.Module):
         self.keypoint_net = (SpatialKeypointNet(dataclasses.replace(cfg, spatial_keypoints=cfg.edge_keypoints))
                              if nk else None)
         self.keypoint_proj = nn.Linear(nk, d) if nk else None
-        n_in = d * (1 + (dv > 0) + cfg.edge_proprio + (nk > 0))
+        # one row per age 0..feature_age_max_steps (older features share the last row)
+        self.age_embed = nn.Embedding(cfg.feature_age_max_steps + 1, d) if cfg.feature_age_max_steps else None
+        n_in = d * (1 + (dv > 0) + cfg.edge_proprio + (nk > 0) + (self.age_embed is not None))
         self.mlp = ResidualMLP(n_in, cfg.head_hidden, cfg.action_dim, cfg.head_blocks)
         self.waypoint_proj = nn.Linear(d, WAYPOINT_DIMS) if cfg.waypoint_aux else None
 
@@ -111,7 +114,9 @@ class VisionAugmentedHead(nn.Module):
         return self.waypoint_proj(self.z_proj(z[:, :self.n_z]))
 
     def forward(self, h: torch.Tensor, z: torch.Tensor | None = None,
-                proprio: torch.Tensor | None = None) -> torch.Tensor:
+                proprio: torch.Tensor | None = None, age_steps: torch.Tensor | None = None) -> torch.Tensor:
+        """`age_steps`: (B,) integer ages of h in control steps (0: from the current frame), required
+        by a head with `feature_age_max_steps` and ignored by one without."""
         b, t = h.shape[0], self.cfg.chunk_len
         plan = h.reshape(b, t, self.cfg.action_dim, self.cfg.d_model).mean(dim=2)
         parts = [plan]
@@ -128,4 +133,14 @@ class VisionAugmentedHead(nn.Module):
             if proprio is None:
                 raise ValueError("proprio is required by this head (edge_proprio=True)")
             parts.append(self.proprio_proj(proprio)[:, None].expand(b, t, -1))
+        if self.age_embed is not None:
+            if age_steps is None:
+                raise ValueError("age_steps (the cloud feature's age in control steps) is required by this head "
+                                 f"(feature_age_max_steps={self.cfg.feature_age_max_steps})")
+            if age_steps.shape != (b,):
+                raise ValueError(f"age_steps: expected shape ({b},), got {tuple(age_steps.shape)}")
+            if bool((age_steps < 0).any()):
+                raise ValueError("age_steps: ages must be >= 0 (0: the current frame's feature)")
+            age = age_steps.to(torch.long).clamp(max=self.cfg.feature_age_max_steps)
+            parts.append(self.age_embed(age)[:, None].expand(b, t, -1))
         return self.mlp(torch.cat(parts, dim=-1))

@@ -162,11 +162,15 @@ class EdgePolicy:
 
     @torch.inference_mode()
     def act(self, h: np.ndarray, agentview_uint8: np.ndarray, wrist_uint8: np.ndarray,
-            proprio: np.ndarray) -> np.ndarray:
+            proprio: np.ndarray, age_steps: int = 0) -> np.ndarray:
         """(L, D) features (possibly stale) + current images/proprio → (T, 7) chunk in [-1, 1].
+        `age_steps`: how many control steps older h's frame is than the current images (0: the
+        synchronous loop), read by a head with model.feature_age_max_steps and ignored otherwise.
         A single-path checkpoint ignores the images and proprio (it is act_single)."""
         if self.cfg.head == "single":
             return self.act_single(h)
+        if isinstance(age_steps, bool) or not isinstance(age_steps, (int, np.integer)) or age_steps < 0:
+            raise ConfigError(f"age_steps={age_steps!r} must be an int >= 0 (control steps)")
         hz = self._h(h)
         z = None
         if self.encoder is not None:
@@ -187,7 +191,8 @@ class EdgePolicy:
         p = None
         if self.cfg.edge_proprio:
             p = self.model.normalize_proprio(torch.from_numpy(np.asarray(proprio, np.float32))[None])
-        return self.model.output_actions(self.model.act(hz, z, p))[0].numpy()
+        age = torch.tensor([int(age_steps)]) if self.cfg.feature_age_max_steps else None
+        return self.model.output_actions(self.model.act(hz, z, p, age))[0].numpy()
 
 
 def load_cloud_backbone(checkpoint_dir: str | Path) -> TokenCloudBackbone:

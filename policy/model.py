@@ -138,8 +138,9 @@ class PolicyModel(nn.Module):
         return self.grounding_head(h.mean(1))
 
     def act(self, h: torch.Tensor, z: torch.Tensor | None = None,
-            proprio_norm: torch.Tensor | None = None) -> torch.Tensor:
-        """g_φ → normalised action chunk (B, T, A)."""
+            proprio_norm: torch.Tensor | None = None, age_steps: torch.Tensor | None = None) -> torch.Tensor:
+        """g_φ → normalised action chunk (B, T, A).  `age_steps`: (B,) ages of h in control steps, read
+        by a head with cfg.feature_age_max_steps (required there) and ignored otherwise."""
         if self.cfg.head == "single":
             return self.head(h)
-        return self.head(h, z, proprio_norm)
+        return self.head(h, z, proprio_norm, age_steps if self.cfg.feature_age_max_steps else None)

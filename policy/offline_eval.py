@@ -68,7 +68,8 @@ def evaluate_model(checkpoint_dir: Path, data: TrainData, frames: np.ndarray,
             stale = make_batch(data, cfg, f - d, None)
             p_cloud = p_now if current_proprio else model.normalize_proprio(stale.proprio)
             h = model.encode(stale.tokens, fresh.lang, p_cloud, model.keypoints(stale.images))
-            a = model.act(h, model.edge_z(fresh.z, fresh.edge_images), p_now)
+            a = model.act(h, model.edge_z(fresh.z, fresh.edge_images), p_now,
+                          torch.full((len(f),), int(d)))  # h's age: d (every state has step >= max delay)
             if d == 0:
                 h0, a0 = h, a
             assert h0 is not None and a0 is not None, "delays must include 0"

@@ -237,8 +237,15 @@ def forward_losses(model: PolicyModel, batch: Batch, lam: float, waypoint_weight
                      torch.cat([p_now, model.normalize_proprio(batch.stale_proprio)]), kp)
     h_fresh, h_stale = h.chunk(2)
     z = model.edge_z(batch.z, batch.edge_images)  # + the head's trainable keypoints (edge_keypoints)
-    pred_fresh = model.act(h_fresh, z, p_now)
-    pred_stale = model.act(h_stale, z, p_now)  # the same current z_t (and proprio) for both paths
+    # h's age in steps (model.feature_age_max_steps): 0 on the fresh path, the drawn offset on the stale
+    # one (less than d near an episode's start, where the delayed frame is its first)
+    age_fresh = age_stale = None
+    if model.cfg.feature_age_max_steps:
+        assert batch.frames is not None and batch.stale_frames is not None
+        age_stale = torch.from_numpy(np.asarray(batch.frames - batch.stale_frames, np.int64))
+        age_fresh = torch.zeros_like(age_stale)
+    pred_fresh = model.act(h_fresh, z, p_now, age_fresh)
+    pred_stale = model.act(h_stale, z, p_now, age_stale)  # the same current z_t (and proprio) for both paths
     loss, l_f, l_s = dual_path_loss(pred_fresh, pred_stale, target, lam)
     if waypoint_weight > 0:
         l_w = waypoint_loss(model, batch, z)

@@ -38,13 +38,16 @@ class RecordingActor:
 
     def __init__(self) -> None:
         self.used: list[tuple[str, int]] = []
+        self.frame_seqs: list[int] = []  # the source frame's seq plus the age the runner gave
 
     def reset(self) -> None:
         pass
 
-    def act(self, message: Feature, token: int, obs: dict[str, np.ndarray]) -> np.ndarray:
+    def act(self, message: Feature, token: int, obs: dict[str, np.ndarray], age_steps: int) -> np.ndarray:
         assert np.isfinite(message.features).all()
+        assert age_steps >= 0
         self.used.append((message.episode_id, message.source_seq))
+        self.frame_seqs.append(message.source_seq + age_steps)
         return np.array([0, 0, 0.05, 0, 0, 0, -1], np.float32)
 
 
@@ -113,6 +116,11 @@ def test_fallback_engages_on_cloud_loss_and_releases_on_restart(tmp_path: Path) 
         assert {e for e, _ in actor.used} == {episode_id}  # only this episode's features were used
         seqs = [s for _, s in actor.used]
         assert seqs == sorted(seqs)  # never went back to an older source frame
+        # the age is in control steps: source seq + age is the current frame's seq, one per tick (a
+        # feature used on several ticks is older on each), so it rises strictly; and no feature can be
+        # from the frame captured this tick, so every age is at least 1
+        assert all(b > a for a, b in zip(actor.frame_seqs, actor.frame_seqs[1:]))
+        assert min(f - s for f, s in zip(actor.frame_seqs, seqs)) >= 1
     log = tmp_path / "edge-robot0.mcap"
     topics = {m.topic for m in iter_messages(log)}
     assert "edge/robot0/tick" in topics and KEYS.features(Side.EDGE, "robot0") in topics

@@ -44,6 +44,9 @@ def tiny_checkpoints(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path
     s2b = dataclasses.replace(s2, model=dataclasses.replace(s2.model, edge_feature="map16+32"))
     bdata = prepare_data(demos, [s1.model, s2b.model], 2, cache_root=root / "cache", progress=False)
     Trainer(s2b, bdata, root / "cloudedge_map16_32", init_from=root / "single_path").run(progress=False)
+    # the head that also reads the cloud feature's age (model.feature_age_max_steps)
+    s2g = dataclasses.replace(s2, model=dataclasses.replace(s2.model, feature_age_max_steps=4))
+    Trainer(s2g, data, root / "cloudedge_age", init_from=root / "single_path").run(progress=False)
     # the vision head's trainable keypoint pathway on the raw edge images
     s2k = dataclasses.replace(s2, model=dataclasses.replace(s2.model, edge_keypoints=4))
     Trainer(s2k, data, root / "cloudedge_edge_keypoints", init_from=root / "single_path").run(progress=False)
@@ -58,4 +61,5 @@ def tiny_checkpoints(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path
             "cloudedge_spatial": root / "cloudedge_spatial", "cloudedge_map16": root / "cloudedge_map16",
             "cloudedge_tail": root / "cloudedge_tail",
             "cloudedge_map16_32": root / "cloudedge_map16_32",
-            "cloudedge_edge_keypoints": root / "cloudedge_edge_keypoints", "root": root}
+            "cloudedge_edge_keypoints": root / "cloudedge_edge_keypoints", "cloudedge_age": root / "cloudedge_age",
+            "root": root}

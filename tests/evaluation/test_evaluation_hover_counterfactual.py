@@ -22,9 +22,14 @@ def test_hover_steps_until_the_first_close() -> None:
 
 
 class _Stub:
-    """Chunks of 2 steps whose gripper entry 0 is h's mean minus z's, entry 1 proprio's first value."""
+    """Chunks of 2 steps whose gripper entry 0 is h's mean minus z's, entry 1 proprio's first value;
+    keeps the ages it is given."""
 
-    def act(self, h, z, proprio):
+    def __init__(self) -> None:
+        self.ages: list[list[int]] = []
+
+    def act(self, h, z, proprio, age_steps=None):
+        self.ages.append(list(age_steps) if age_steps is not None else [])
         g0 = np.asarray(h).mean(axis=(1, 2)) - np.asarray(z).mean(axis=1)
         out = np.zeros((len(g0), 2, 7))
         out[:, 0, 6] = g0
@@ -34,11 +39,14 @@ class _Stub:
 
 def test_counterfactual_takes_h_from_t_minus_k_and_the_rest_from_t() -> None:
     hc = load_bench("hover_counterfactual")
-    trace = [{"t": t, "h": np.full((3, 4), float(t)), "z": np.full(5, 1.0), "proprio": np.array([-0.5 + t / 100])}
-             for t in range(8)]
+    # query 6's own feature is one step old (src 5, as a delayed query's is), the others' fresh
+    trace = [{"t": t, "src": t - (t == 6), "h": np.full((3, 4), float(t)), "z": np.full(5, 1.0),
+              "proprio": np.array([-0.5 + t / 100])} for t in range(8)]
     for q in trace:
         q["chunk"] = _Stub().act(q["h"][None], [q["z"]], [q["proprio"]])[0]
-    out = hc.counterfactual(_Stub(), trace, steps=[2, 5, 6], ks=[3])
+    stub = _Stub()
+    out = hc.counterfactual(stub, trace, steps=[2, 5, 6], ks=[3])
+    assert stub.ages == [[0, 0, 1], [3, 3]]  # h's age at t: its query's own age plus k
     assert out[0]["steps"] == 3 and out[0]["same_as_trace"]
     assert out[0]["grip0_mean"] == pytest.approx(np.mean([1.0, 4.0, 5.0]))  # h(t) − z = t − 1
     assert out[3]["steps"] == 2  # t = 2 has no frame 3 steps old

@@ -29,7 +29,7 @@ def _encode(ckpt, frame, proprio) -> np.ndarray:
 
 @pytest.mark.parametrize("name", ["cloudedge", "cloudedge_agentview", "cloudedge_pooled", "cloudedge_spatial",
                                   "cloudedge_edge_keypoints", "cloudedge_map16", "cloudedge_map16_32",
-                                  "cloudedge_tail"])
+                                  "cloudedge_tail", "cloudedge_age"])
 def test_vision_head_uses_h_of_frame_t_minus_k(tiny_checkpoints, name) -> None:
     ckpt = tiny_checkpoints[name]
     recs = _trace(MethodSpec("ce", str(ckpt), "vision"), d_max=6, steps=10)
@@ -53,10 +53,27 @@ def test_vision_head_uses_h_of_frame_t_minus_k(tiny_checkpoints, name) -> None:
             # ... and no other frame of the episode matches it as well
             errs = {t: float(np.abs(q["h"] - r).max()) for t, r in refs.items()}
             assert errs[q["src"]] == min(errs.values())
-            # the head fused that stale h with the *current* image
+            # the head fused that stale h with the *current* image (and, where it reads one, h's age:
+            # t − src, which is k but near the episode's start)
             wrist = q["frame_t"].get("wrist", q["frame_t"]["agentview"])  # only read if an edge camera
-            chunk = edge.act(q["h"], q["frame_t"]["agentview"], wrist, q["frame_t"]["proprio"])
+            chunk = edge.act(q["h"], q["frame_t"]["agentview"], wrist, q["frame_t"]["proprio"], q["t"] - q["src"])
             np.testing.assert_allclose(q["chunk"], chunk, atol=2e-3)
+        if edge.cfg.feature_age_max_steps:  # ... and the age is what made the chunk: age 0 gives another
+            q = next(q for q in trace if q["t"] > q["src"])
+            fresh_age = edge.act(q["h"], q["frame_t"]["agentview"], q["frame_t"]["wrist"], q["frame_t"]["proprio"], 0)
+            assert np.abs(q["chunk"] - fresh_age).max() > 1e-3
+
+
+def test_the_edge_policy_names_a_bad_age(tiny_checkpoints) -> None:
+    from policy.errors import ConfigError
+
+    edge = load_edge_policy(tiny_checkpoints["cloudedge_age"])
+    h = np.zeros((edge.cfg.n_action_tokens, edge.cfg.d_model), np.float32)
+    img = np.zeros((edge.cfg.image_size_px, edge.cfg.image_size_px, 3), np.uint8)
+    for bad in (-1, 1.5, True):
+        with pytest.raises(ConfigError, match="age_steps=.* must be an int >= 0"):
+            edge.act(h, img, img, np.zeros(8, np.float32), bad)
+    assert edge.act(h, img, img, np.zeros(8, np.float32), 99).shape == (8, 7)  # older than trained: clamped
 
 
 def test_chunk_mode_queries_every_exec_horizon_and_vlash_uses_current_proprio(tiny_checkpoints) -> None:

@@ -99,9 +99,9 @@ def test_the_edge_counts_and_drops_every_hostile_feature_and_never_acts_on_one()
             super().__init__((L, D))
             self.versions: list[str] = []
 
-        def act(self, message, token, obs):  # type: ignore[no-untyped-def]
+        def act(self, message, token, obs, age_steps):  # type: ignore[no-untyped-def]
             self.versions.append(message.model_version)
-            return super().act(message, token, obs)
+            return super().act(message, token, obs, age_steps)
 
     actor = RecordingActor()
     env = SyntheticScene(max_steps=2000)
