@@ -178,6 +178,27 @@ def load_head_records(dirs: Sequence[Path], method: str | None = None,
     return merged
 
 
+GroupRecords = list[list[dict[EpisodeKey, dict[str, Any]]]]  # per group, per head: load_head_records' result
+
+
+def load_group_records(groups: Sequence[Group], method: str | None = None,
+                       d_max: Collection[int] | None = None) -> GroupRecords:
+    """Every head's records of every group (load_head_records, its checks and d_max filter): what
+    compare_groups, grasp_transitions and task_landings read, loaded once for all three."""
+    return [[load_head_records(h, method, d_max) for h in g.heads] for g in groups]
+
+
+def group_records(groups: Sequence[Group], method: str | None, d_max: Collection[int] | None,
+                  records: GroupRecords | None) -> GroupRecords:
+    """`records` if given (one list of heads per group, as many as each group has), else loaded."""
+    if records is None:
+        return load_group_records(groups, method, d_max)
+    if [len(heads) for heads in records] != [len(g.heads) for g in groups]:
+        raise EvalConfigError(f"records: {[len(h) for h in records]} heads per group, the groups have "
+                              f"{[len(g.heads) for g in groups]}")
+    return records
+
+
 def load_head(dirs: Sequence[Path], method: str | None = None) -> dict[EpisodeKey, bool]:
     """Success per episode of one head (load_head_records' checks)."""
     return {k: r["success"] for k, r in load_head_records(dirs, method).items()}
@@ -228,12 +249,13 @@ def training_permutation_p(base: Sequence[int], other: Sequence[int]) -> tuple[f
 
 
 def compare_groups(groups: Sequence[Group], method: str | None = None,
-                   d_max: Collection[int] | None = None) -> list[GroupComparison]:
+                   d_max: Collection[int] | None = None, records: GroupRecords | None = None) -> list[GroupComparison]:
     """Every group against the first, on the episodes every head of every group finished (only those at
-    the given d_max values, if any)."""
+    the given d_max values, if any).  `records`: load_group_records(groups, method, d_max), where the
+    caller has it already."""
     if len(groups) < 2:
         raise EvalConfigError("compare needs a base and at least one other results dir or group")
-    records = [[load_head_records(h, method, d_max) for h in g.heads] for g in groups]
+    records = group_records(groups, method, d_max, records)
     outcomes = [[{k: r["success"] for k, r in head.items()} for head in heads] for heads in records]
     common = set.intersection(*(set(o) for heads in outcomes for o in heads))
     if not common:

@@ -13,7 +13,7 @@ from collections.abc import Collection, Sequence
 from dataclasses import dataclass
 from typing import Any
 
-from evaluation.compare import Group, load_head_records
+from evaluation.compare import Group, GroupRecords, group_records
 from evaluation.errors import EvalConfigError
 
 
@@ -39,14 +39,16 @@ def is_pick_record(record: dict[str, Any]) -> bool:
 
 
 def grasp_transitions(groups: Sequence[Group], method: str | None = None,
-                      d_max: Collection[int] | None = None) -> list[GraspTransitions]:
+                      d_max: Collection[int] | None = None,
+                      records: GroupRecords | None = None) -> list[GraspTransitions]:
     """Every group of the base's size against the base (the first), head i with base head i, on the
-    episodes every head of every group finished (as compare_groups counts them, d_max filter included)."""
+    episodes every head of every group finished (as compare_groups counts them, d_max filter included).
+    `records`: load_group_records(groups, method, d_max), where the caller has it already."""
     from evaluation.grasp import classify
 
     if len(groups) < 2:
         raise EvalConfigError("--grasp needs a base and at least one other results dir or group")
-    records = [[load_head_records(h, method, d_max) for h in g.heads] for g in groups]
+    records = group_records(groups, method, d_max, records)
     common = set.intersection(*(set(head) for heads in records for head in heads))
     base = records[0]
     out = []

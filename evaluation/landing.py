@@ -19,7 +19,7 @@ from collections.abc import Collection, Sequence
 from dataclasses import dataclass
 from typing import Any
 
-from evaluation.compare import EPISODE_FIELDS, Group, load_head_records
+from evaluation.compare import EPISODE_FIELDS, Group, GroupRecords, group_records
 from evaluation.errors import EvalConfigError
 from evaluation.grasp_pairs import is_pick_record
 
@@ -57,13 +57,14 @@ class TaskLanding:
 
 
 def task_landings(groups: Sequence[Group], method: str | None = None,
-                  d_max: Collection[int] | None = None) -> list[TaskLanding]:
+                  d_max: Collection[int] | None = None, records: GroupRecords | None = None) -> list[TaskLanding]:
     """Every head of every group, every task (then, with more than one task, every pick task pooled as
     ALL_TASKS), on the episodes every head of every group finished (as compare_groups counts them,
-    d_max filter included) whose records of all heads carry a pick's grasp summary."""
+    d_max filter included) whose records of all heads carry a pick's grasp summary.  `records`:
+    load_group_records(groups, method, d_max), where the caller has it already."""
     if not groups:
         raise EvalConfigError("--landing needs at least one results dir or group")
-    records = [[load_head_records(h, method, d_max) for h in g.heads] for g in groups]
+    records = group_records(groups, method, d_max, records)
     heads = [head for group_heads in records for head in group_heads]
     common = set.intersection(*(set(head) for head in heads))
     picks = sorted(k for k in common if all(is_pick_record(head[k]) for head in heads))

@@ -95,3 +95,33 @@ def test_cli_prints_the_landing_table_and_puts_each_groups_heads_in_the_json(tmp
     assert rows[1]["landing"] == [{"group": "B", "head": 0, "task": "goal/a", "episodes": 1, "successes": 0,
                                    "closes": 0, "near": 0, "median_cm": None, "offset_median_cm": None,
                                    "lifted": 0, "dropped": 0, "release_site_median_cm": None}]
+
+
+def test_compare_loads_each_heads_records_once_for_all_three_tables(tmp_path: Path, monkeypatch, capsys) -> None:
+    import evaluation.compare as compare
+    from cloudedge.cli import build_parser
+    from evaluation.grasp_pairs import grasp_transitions
+
+    a = _write(tmp_path / "a", [("goal/a", True, _close(0.01, 0.0, -0.01)), ("goal/a", False, NO_CLOSE)])
+    b = _write(tmp_path / "b", [("goal/a", False, NO_CLOSE), ("goal/a", True, _close(0.02, 0.01, 0.0))])
+    groups = [parse_group(f"A={a}"), parse_group(f"B={b}")]
+    records = compare.load_group_records(groups)
+    # the tables from records loaded once are the tables each function loads for itself
+    assert task_landings(groups, records=records) == task_landings(groups)
+    assert grasp_transitions(groups, records=records) == grasp_transitions(groups)
+    assert ([r.to_dict() for r in compare.compare_groups(groups, records=records)]
+            == [r.to_dict() for r in compare.compare_groups(groups)])
+    with pytest.raises(EvalConfigError, match=r"records: \[1\] heads per group, the groups have \[1, 1\]"):
+        task_landings(groups, records=records[:1])
+    loads: list[Any] = []
+    real = compare.load_head_records
+
+    def counting(dirs, method=None, d_max=None):  # type: ignore[no-untyped-def]
+        loads.append(tuple(dirs))
+        return real(dirs, method, d_max)
+
+    monkeypatch.setattr(compare, "load_head_records", counting)
+    args = build_parser().parse_args(["eval", "compare", "--grasp", "--landing", f"A={a}", f"B={b}"])
+    assert args.handler(args) == 0
+    assert "| goal/a |" in capsys.readouterr().out
+    assert sorted(loads) == sorted([(a,), (b,)])  # once per head, not once per table
