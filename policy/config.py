@@ -347,7 +347,8 @@ PRESETS: dict[str, TrainConfig] = {
     # session its paired-frame window is W = 41 (d ~ U{1..40}) instead of the paper's 21: 409 against
     # 294 of the full sweep's 1920 paired episodes (docs/training.md, "A wider paired-frame window"; on
     # 480 gate episodes four trainings of this recipe have 155, 111, 124 and 169, and the window's own
-    # effect is at d_max 40, where all four beat all three W = 21 trainings: "Where the window acts");
+    # effect is at d_max 40, where all four beat all four W = 21 trainings, permutation p 0.029: "Where the
+    # window acts");
     # the W = 21 head it replaced, checkpoints/previous/cloudedge_s32, is this preset with --window 21
     "single_path_ground": TrainConfig(name="single_path_ground", stage="single",
                                       model=dataclasses.replace(_SINGLE, grounding_aux=True), steps=3000,
