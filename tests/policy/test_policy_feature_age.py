@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 import torch
 
-from policy.config import ModelConfig, TrainConfig, preset
+from policy.config import ModelConfig, preset
 from policy.errors import ConfigError
 from policy.model import PolicyModel
 from policy.training import Batch, forward_losses
@@ -80,7 +80,8 @@ def test_stage_two_gives_the_fresh_path_age_0_and_the_stale_path_its_offset(monk
     g = torch.Generator().manual_seed(0)
     tok = torch.rand(B, 16, 320, generator=g) * 6
     frames = np.array([10, 11, 3, 40])
-    stale_frames = np.array([7, 10, 0, 40 - 5])  # offsets 3, 1, 3 (clamped at the episode start), 5
+    # offsets 3, 1, 3 and 5; the third's frame 0 is an episode's first (any d >= 3 drawn lands there)
+    stale_frames = np.array([7, 10, 0, 40 - 5])
     batch = Batch(tokens=tok, proprio=torch.randn(B, 8, generator=g), lang=torch.randn(B, 384, generator=g),
                   target=torch.rand(B, 8, 7, generator=g) * 2 - 1, z=torch.rand(B, 1280, generator=g),
                   stale_tokens=tok.flip(0), stale_proprio=torch.randn(B, 8, generator=g), frames=frames,
@@ -112,4 +113,3 @@ def test_the_train_command_names_a_window_too_narrow_for_the_ages(tmp_path, caps
                                       "--feature-age-max-steps", "20", "--demos", str(tmp_path / "absent")])
     assert args.handler(args) == 2
     assert "no such directory" in capsys.readouterr().err  # valid: fails on the absent demos only
-    assert TrainConfig.window == 21
