@@ -2,8 +2,9 @@
 
 For each checkpoint, on the held-out demonstration of every task of the given suites (the one
 `cloudedge eval diagnose` reads; every state with step >= the largest delay), computes the head's
-normalised chunk â(h_{t-d}, z_t, proprio_t, age d) and the same with one input taken from another
-state of the same task (a fixed derangement: each task's states shifted by half their number):
+normalised chunk â(h_{t-d}, z_t, proprio_t, age d), h_{t-d} from frame t − d's image with the current
+proprio (as diagnose's chunk-drift map), and the same with one input taken from another state of
+the same task (a fixed derangement: each task's states shifted by half their number):
 
   S_h(d) = mean |â(h', z) − â(h, z)|   the chunk's dependence on the cloud feature
   S_z(d) = mean |â(h, z') − â(h, z)|   its dependence on the edge's current image features
