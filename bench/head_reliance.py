@@ -48,12 +48,10 @@ def sensitivities(model: Any, data: Any, frames: np.ndarray, tasks: np.ndarray, 
 
     from policy.training import make_batch
 
+    single = [t for t, n in zip(*np.unique(tasks, return_counts=True)) if n == 1]
+    keep = ~np.isin(tasks, single)  # a task with one state has no partner
+    frames, tasks = frames[keep], tasks[keep]
     mate = partner(tasks)
-    keep = mate >= 0
-    frames, tasks, mate = frames[keep], tasks[keep], mate[keep]
-    # mate indexes the kept rows now: remap the original positions
-    pos = np.cumsum(keep) - 1
-    mate = pos[mate]
     out: dict[int, dict[str, Any]] = {}
     with torch.inference_mode():
         fresh = make_batch(data, model.cfg, frames, None)
@@ -90,11 +88,9 @@ def main(argv: list[str]) -> int:
     import torch
 
     from evaluation.delay import parse_d_max
-    from evaluation.diagnose import select_states
-    from policy.checkpoint import load_checkpoint, read_config
-    from policy.training import prepare_data
-    from sim.demos import load_demos
-    from sim.tasks import suite_tasks
+    from evaluation.diagnose import load_suite_data, select_states
+    from evaluation.errors import EvaluationError
+    from policy.checkpoint import load_checkpoint
 
     torch.set_num_threads(args.threads)
     delays = list(parse_d_max(args.delays))
@@ -102,19 +98,14 @@ def main(argv: list[str]) -> int:
     for c, m in zip(args.checkpoints, models):
         if not m.cfg.uses_edge_vision:
             p.error(f"--checkpoints {c}: not a vision head with edge vision (head={m.cfg.head!r})")
-    holdouts = {read_config(Path(c))["train"]["holdout_every"] for c in args.checkpoints}
-    if len(holdouts) != 1:
-        p.error(f"--checkpoints were trained with different holdout_every {sorted(holdouts)}")
-    every = holdouts.pop()
     result: dict[str, Any] = {"delays": delays, "suites": args.suites.split(","), "models": []}
     per_model: list[dict[str, dict[int, dict[str, Any]]]] = [{} for _ in models]
     for suite in args.suites.split(","):
-        root = Path(args.demos)
-        src = root / suite if (root / suite).is_dir() else root  # a root holding <suite>/ or the task dirs
-        if not src.is_dir():
-            p.error(f"--demos {args.demos}: no such directory")
-        demos = load_demos(src, tasks=[t.task_id for t in suite_tasks(suite)], max_episodes_per_task=every)
-        data = prepare_data(demos, [m.cfg for m in models], every, Path(args.cache_dir) if args.cache_dir else None)
+        try:
+            data = load_suite_data(Path(args.demos), suite, [Path(c) for c in args.checkpoints],
+                                   Path(args.cache_dir) if args.cache_dir else None)
+        except EvaluationError as exc:
+            p.error(str(exc))
         states = select_states(data, 10 ** 6, max(delays))  # every state of each task's held-out demo
         frames = np.concatenate(list(states.values()))
         tasks = np.concatenate([[t] * len(f) for t, f in states.items()])

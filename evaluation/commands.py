@@ -147,13 +147,11 @@ def _register_compare(sub: argparse._SubParsersAction) -> None:
 def _compare(args: argparse.Namespace) -> int:
     from evaluation.compare import (compare_groups, comparison_hosts, format_comparison, host_warning,
                                     load_group_records, parse_d_max_filter, parse_group)
-    from evaluation.errors import EvalConfigError, EvaluationError
+    from evaluation.errors import EvaluationError
 
     try:
         groups = [parse_group(t) for t in args.results]
         d_max = parse_d_max_filter(args.d_max)
-        if len(groups) < 2:  # before loading: compare_groups' own check
-            raise EvalConfigError("compare needs a base and at least one other results dir or group")
         records = load_group_records(groups, args.method, d_max)  # once, for all the tables below
         rows = compare_groups(groups, args.method, d_max, records)
         warning = host_warning(comparison_hosts(rows))

@@ -58,6 +58,30 @@ def select_states(data: Any, states_per_task: int, max_delay: int) -> dict[str, 
     return out
 
 
+def load_suite_data(demos: Path, suite: str, checkpoints: Sequence[Path], cache_dir: Path | None = None) -> Any:
+    """The TrainData of one suite's demos for `checkpoints` (they must share holdout_every): the first
+    `holdout_every` episodes per task, so each task holds out the same episode its training did.
+    `demos`: a root holding <suite>/ or the suite's task dirs."""
+    from policy.checkpoint import load_checkpoint, read_config
+    from policy.training import prepare_data
+    from sim.demos import load_demos
+    from sim.tasks import suite_tasks
+
+    tasks = [t.task_id for t in suite_tasks(suite)]
+    holdouts = {read_config(Path(c))["train"]["holdout_every"] for c in checkpoints}
+    if len(holdouts) != 1:
+        raise EvalConfigError(f"--checkpoints were trained with different holdout_every {sorted(holdouts)}")
+    every = holdouts.pop()
+    root = Path(demos)
+    src = root / suite if (root / suite).is_dir() else root
+    if not src.is_dir():
+        raise EvalConfigError(f"--demos {demos}: no such directory")
+    # the first `holdout_every` episodes per task hold out the same rank-(every-1) episode as training did
+    loaded = load_demos(src, tasks=tasks, max_episodes_per_task=every)
+    cfgs = [load_checkpoint(Path(c))[0].cfg for c in checkpoints]
+    return prepare_data(loaded, cfgs, every, cache_dir)
+
+
 def chunk_drift(checkpoint: Path, data: Any, frames: np.ndarray, delays: Sequence[int]) -> dict[int, np.ndarray]:
     """Per d: mean |â(d) − â(0)| over `frames` per chunk position and action dim, (T, A), normalised
     units, proprio current (same inputs as evaluate_model with current_proprio=True)."""

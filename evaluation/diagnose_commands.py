@@ -32,7 +32,7 @@ def _diagnose(args: argparse.Namespace) -> int:
     import torch
 
     from evaluation.delay import parse_d_max
-    from evaluation.diagnose import diagnose, table_markdown, write_diagnostics
+    from evaluation.diagnose import diagnose, load_suite_data, table_markdown, write_diagnostics
     from evaluation.errors import EvalConfigError, EvaluationError
     from policy.errors import PolicyError
     from sim.errors import SimError
@@ -44,24 +44,8 @@ def _diagnose(args: argparse.Namespace) -> int:
             raise EvalConfigError(f"--delays {args.delays!r} must include 0")
         if args.states_per_task < 1:
             raise EvalConfigError("--states-per-task must be >= 1")
-        from policy.checkpoint import load_checkpoint, read_config
-        from policy.training import prepare_data
-        from sim.demos import load_demos
-        from sim.tasks import suite_tasks
-
-        tasks = [t.task_id for t in suite_tasks(args.suite)]
-        holdouts = {read_config(Path(c))["train"]["holdout_every"] for c in args.checkpoints}
-        if len(holdouts) != 1:
-            raise EvalConfigError(f"--checkpoints were trained with different holdout_every {sorted(holdouts)}")
-        every = holdouts.pop()
-        root = Path(args.demos)
-        src = root / args.suite if (root / args.suite).is_dir() else root
-        if not src.is_dir():
-            raise EvalConfigError(f"--demos {args.demos}: no such directory")
-        # the first `holdout_every` episodes per task hold out the same rank-(every-1) episode as training did
-        demos = load_demos(src, tasks=tasks, max_episodes_per_task=every)
-        cfgs = [load_checkpoint(Path(c))[0].cfg for c in args.checkpoints]
-        data = prepare_data(demos, cfgs, every, Path(args.cache_dir) if args.cache_dir else None)
+        data = load_suite_data(Path(args.demos), args.suite, [Path(c) for c in args.checkpoints],
+                               Path(args.cache_dir) if args.cache_dir else None)
         result = diagnose([Path(c) for c in args.checkpoints], data, args.states_per_task, delays)
         files = write_diagnostics(result, Path(args.out))
         if args.update_doc:
