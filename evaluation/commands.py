@@ -1,4 +1,4 @@
-"""CLI: `cloudedge eval sweep | report | compare | train-vlash | diagnose | runtime | dagger`.  Cheap to import:
+"""CLI: `cloudedge eval sweep | report | compare | train-vlash | diagnose | reliance | runtime | dagger | drift`.  Cheap to import:
 torch, mujoco and the evaluation modules load inside the handlers."""
 
 from __future__ import annotations
@@ -24,6 +24,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     register_train_vlash(sub)
     from evaluation.diagnose_commands import register_diagnose
     register_diagnose(sub)
+    from evaluation.reliance_commands import register_reliance
+    register_reliance(sub)
     from evaluation.runtime_commands import register_runtime, register_runtime_report
     register_runtime(sub)
     register_runtime_report(sub)
