@@ -94,6 +94,8 @@ def reliance(checkpoints: Sequence[Path], data_by_suite: dict[str, Any], delays:
     delays = [int(d) for d in delays]
     if not delays or min(delays) < 0:
         raise EvalConfigError(f"delays {delays}: need at least one, each >= 0")
+    if not data_by_suite:
+        raise EvalConfigError("no suite to measure on: give at least one suite's data")
     models = []
     for c in checkpoints:
         model = load_checkpoint(Path(c))[0].eval()
