@@ -48,13 +48,14 @@ def env_seed(eval_seed: int, episode: int) -> int:
     return 1_000_000 + 10_000 * int(eval_seed) + int(episode)
 
 
-def parse_d_max(text: str) -> tuple[int, ...]:
-    """'0,5,10' → (0, 5, 10); names the field on bad input."""
+def parse_d_max(text: str, flag: str = "--d-max") -> tuple[int, ...]:
+    """'0,5,10' → (0, 5, 10); names `flag` (the option the text came from) on bad input."""
     try:
         values = tuple(int(x) for x in text.split(",") if x.strip())
     except ValueError:
-        raise EvalConfigError(f"--d-max {text!r}: expected comma-separated integers, e.g. 0,10,20,40") from None
-    check_d_max(values)
+        raise EvalConfigError(f"{flag} {text!r}: expected comma-separated integers >= 0, e.g. 0,10,20,40") from None
+    if not values or any(v < 0 for v in values):
+        raise EvalConfigError(f"{flag} {text!r}: expected a non-empty list of integers >= 0, e.g. 0,10,20,40")
     return values
 
 

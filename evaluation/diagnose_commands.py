@@ -39,7 +39,7 @@ def _diagnose(args: argparse.Namespace) -> int:
 
     torch.set_num_threads(args.threads)
     try:
-        delays = parse_d_max(args.delays)
+        delays = parse_d_max(args.delays, "--delays")
         if 0 not in delays:
             raise EvalConfigError(f"--delays {args.delays!r} must include 0")
         if args.states_per_task < 1:

@@ -44,11 +44,7 @@ def _reliance(args: argparse.Namespace) -> int:
                 raise EvalConfigError(f"--suites: unknown suite {s!r}; choose from {', '.join(SUITES)}")
         if not suites:
             raise EvalConfigError(f"--suites {args.suites!r}: name at least one of {', '.join(SUITES)}")
-        try:
-            delays = parse_d_max(args.delays)
-        except EvalConfigError:
-            raise EvalConfigError(f"--delays {args.delays!r}: expected comma-separated integers >= 0, "
-                                  "e.g. 0,20,40") from None
+        delays = parse_d_max(args.delays, "--delays")
         labels = None if args.labels is None else [x.strip() for x in args.labels.split(",")]
         if labels is not None and (len(labels) != len(args.checkpoints) or not all(labels)):
             raise EvalConfigError(f"--labels: {len(labels)} labels for {len(args.checkpoints)} --checkpoints; "

@@ -41,5 +41,9 @@ def test_streams_are_reproducible_and_distinct() -> None:
 def test_bad_d_max_names_the_field() -> None:
     with pytest.raises(EvalConfigError, match="d-max"):
         parse_d_max("0,ten")
+    with pytest.raises(EvalConfigError, match="^--d-max '0,-5': expected a non-empty list"):
+        parse_d_max("0,-5")
+    with pytest.raises(EvalConfigError, match="^--delays ',': expected a non-empty list"):
+        parse_d_max(",", "--delays")  # the option the text came from (eval diagnose, eval reliance)
     with pytest.raises(EvalConfigError, match="d_max"):
         DelaySampler(-1, np.random.default_rng(0))
