@@ -10,7 +10,8 @@ import sys
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from policy.config import CAMERAS, EDGE_FEATURES, GRIPPER_OUTPUTS, SHIPPED_GROUNDING_SUITES
+from policy.config import (CAMERAS, EDGE_FEATURES, FEATURE_AGE_SCOPES, GRIPPER_OUTPUTS,
+                           SHIPPED_GROUNDING_SUITES)
 from sim.errors import SimError
 
 GROUNDING_SUITE_CHOICES = ("spatial", "object", "goal", "long", "pilot")  # sim.tasks.SUITES (tested)
@@ -92,6 +93,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                    help="stage 2: the vision head also reads the cloud feature's age in control steps, clamped "
                         "to N (at most W - 1; the cloudedge_tail_ground_age preset: 40); 0: off, as in the paper "
                         "(docs/training.md)")
+    p.add_argument("--feature-age-scope", default=None, choices=FEATURE_AGE_SCOPES,
+                   help="stage 2, with the age input: what it reaches, the whole head (head, the default) or only "
+                        "an offset of the gripper entry, so positions cannot depend on it (gripper; the "
+                        "cloudedge_tail_ground_age_gripper preset)")
     p.add_argument("--edge-tail-lr-scale", type=float, default=None, metavar="F",
                    help="learning rate of that tail as a fraction of the head's (default 0.1)")
     p.add_argument("--backbone-cameras", default=None, metavar="CAMS",
@@ -264,6 +269,8 @@ def _train(args: argparse.Namespace) -> int:
         model_overrides["edge_tail_blocks"] = args.edge_tail_blocks
     if args.feature_age_max_steps is not None:
         model_overrides["feature_age_max_steps"] = args.feature_age_max_steps
+    if args.feature_age_scope is not None:
+        model_overrides["feature_age_scope"] = args.feature_age_scope
     if args.edge_tail_lr_scale is not None:
         overrides["edge_tail_lr_scale"] = args.edge_tail_lr_scale
     if args.waypoint_weight is not None:

@@ -20,6 +20,9 @@ Presets (`cloudedge train --config NAME`):
   cloudedge_tail_ground_age
                          `cloudedge_tail_ground` whose head also reads the cloud feature's age in control
                          steps (model.feature_age_max_steps 40; not in the paper)
+  cloudedge_tail_ground_age_gripper
+                         the same with the age reaching only the gripper entry (model.feature_age_scope
+                         "gripper"), so the positions cannot depend on it (not in the paper)
   single_path_spatial    `single_path` plus the trainable spatial-keypoint image pathway (policy/spatial.py)
   cloudedge_spatial      `cloudedge` on a `single_path_spatial` backbone
 """
@@ -48,6 +51,11 @@ EDGE_MAP_STRIDES: dict[str, tuple[int, ...]] = {"map": (32,), "map16": (16,), "m
 # opening follows it, so a command that sinks from +1 towards 0 loosens the grip), or by its sign,
 # ±1, as the scripted expert's always is ("binary"; docs/training.md, "A binary gripper").
 GRIPPER_OUTPUTS: tuple[str, ...] = ("continuous", "binary")
+# What the feature's age (ModelConfig.feature_age_max_steps) reaches: the whole head ("head": its embedding
+# is concatenated into the MLP's input) or only the gripper entry ("gripper": an additive, zero-initialised
+# offset of each chunk step's gripper output, from the age's embedding beside the MLP's input, so the
+# position outputs cannot depend on the age; docs/training.md, "The feature's age as a head input")
+FEATURE_AGE_SCOPES: tuple[str, ...] = ("head", "gripper")
 STAGES: tuple[str, ...] = ("single", "dualpath")
 LOSS_PATHS: tuple[str, ...] = ("both", "fresh", "stale")
 
@@ -128,6 +136,8 @@ class ModelConfig:
     # that age, clamped to this many steps.  Stage 2 trains it with age 0 on the fresh path and the
     # drawn offset d on the stale one, so it needs TrainConfig.window - 1 >= this.
     feature_age_max_steps: int = 0
+    # ... and what it reaches (FEATURE_AGE_SCOPES): "head" (the above) or "gripper" only
+    feature_age_scope: str = "head"
 
     def __post_init__(self) -> None:
         for name in ("chunk_len", "action_dim", "proprio_dim", "image_size_px", "d_model", "n_layers",
@@ -173,6 +183,10 @@ class ModelConfig:
                               f"edge_encoder={self.edge_encoder!r}, edge_feature={self.edge_feature!r}")
         if self.feature_age_max_steps < 0:
             raise ConfigError(f"feature_age_max_steps={self.feature_age_max_steps} must be >= 0 (0 = off)")
+        _check_choice("feature_age_scope", self.feature_age_scope, FEATURE_AGE_SCOPES)
+        if self.feature_age_scope != "head" and not self.feature_age_max_steps:
+            raise ConfigError(f"feature_age_scope={self.feature_age_scope!r} needs feature_age_max_steps > 0 "
+                              "(the age it would scope is off)")
         if self.feature_age_max_steps and self.head != "vision":
             raise ConfigError(f"feature_age_max_steps > 0 needs head='vision' (the single-path head never sees "
                               f"stale features), got head={self.head!r}")
@@ -370,6 +384,15 @@ PRESETS: dict[str, TrainConfig] = {
                                              init_from="checkpoints/single_path", steps=2000, window=SHIPPED_WINDOW,
                                              ema_decay=SHIPPED_EMA_DECAY, grounding_weight=GROUNDING_WEIGHT,
                                              grounding_suites=SHIPPED_GROUNDING_SUITES),
+    # not in the paper: the same with the age reaching only the gripper entry (model.feature_age_scope): the
+    # age head above (67 of 480 gate episodes) let its positions follow a fresh h and lost the grasp
+    # (docs/training.md, "The feature's age as a head input"); here the positions cannot read the age
+    "cloudedge_tail_ground_age_gripper": TrainConfig(
+        name="cloudedge_tail_ground_age_gripper", stage="dualpath",
+        model=dataclasses.replace(_CLOUDEDGE, edge_feature="map16", edge_tail_blocks=1, grounding_aux=True,
+                                  feature_age_max_steps=SHIPPED_WINDOW - 1, feature_age_scope="gripper"),
+        init_from="checkpoints/single_path", steps=2000, window=SHIPPED_WINDOW, ema_decay=SHIPPED_EMA_DECAY,
+        grounding_weight=GROUNDING_WEIGHT, grounding_suites=SHIPPED_GROUNDING_SUITES),
     "single_path_spatial": TrainConfig(name="single_path_spatial", stage="single",
                                        model=dataclasses.replace(_SINGLE, spatial_keypoints=_SPATIAL),
                                        steps=3000),

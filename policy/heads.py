@@ -72,7 +72,8 @@ class VisionAugmentedHead(nn.Module):
     With `edge_proprio`, a projection of the current proprio is concatenated too, with
     `edge_keypoints` a projection of the trainable wrist keypoints that PolicyModel.edge_z appends to
     z_t, and with `feature_age_max_steps` a learned embedding of h's age in control steps (all off by
-    default)."""
+    default); with `feature_age_scope` "gripper" the age's embedding feeds only an additive offset of
+    the gripper entry (the last action dimension), not the MLP."""
 
     def __init__(self, cfg: ModelConfig) -> None:
         super().__init__()
@@ -94,8 +95,17 @@ class VisionAugmentedHead(nn.Module):
         self.keypoint_proj = nn.Linear(nk, d) if nk else None
         # one row per age 0..feature_age_max_steps (older features share the last row)
         self.age_embed = nn.Embedding(cfg.feature_age_max_steps + 1, d) if cfg.feature_age_max_steps else None
-        n_in = d * (1 + (dv > 0) + cfg.edge_proprio + (nk > 0) + (self.age_embed is not None))
-        self.mlp = ResidualMLP(n_in, cfg.head_hidden, cfg.action_dim, cfg.head_blocks)
+        age_in_mlp = self.age_embed is not None and cfg.feature_age_scope == "head"
+        n_in = d * (1 + (dv > 0) + cfg.edge_proprio + (nk > 0))
+        self.mlp = ResidualMLP(n_in + d * age_in_mlp, cfg.head_hidden, cfg.action_dim, cfg.head_blocks)
+        # feature_age_scope "gripper": the age reaches only the gripper entry, as an offset read from the
+        # MLP's input beside the age's embedding; zero-initialised, so training starts from the plain head
+        self.age_gripper = None
+        if self.age_embed is not None and cfg.feature_age_scope == "gripper":
+            self.age_gripper = nn.Sequential(nn.LayerNorm(n_in + d), nn.Linear(n_in + d, d), nn.GELU(),
+                                             nn.Linear(d, 1))
+            nn.init.zeros_(self.age_gripper[-1].weight)
+            nn.init.zeros_(self.age_gripper[-1].bias)
         self.waypoint_proj = nn.Linear(d, WAYPOINT_DIMS) if cfg.waypoint_aux else None
 
     def edge_keypoints(self, images_uint8: torch.Tensor) -> torch.Tensor:
@@ -141,6 +151,11 @@ class VisionAugmentedHead(nn.Module):
                 raise ValueError(f"age_steps: expected shape ({b},), got {tuple(age_steps.shape)}")
             if bool((age_steps < 0).any()):
                 raise ValueError("age_steps: ages must be >= 0 (0: the current frame's feature)")
-            age = age_steps.to(torch.long).clamp(max=self.cfg.feature_age_max_steps)
-            parts.append(self.age_embed(age)[:, None].expand(b, t, -1))
+            age = self.age_embed(age_steps.to(torch.long).clamp(max=self.cfg.feature_age_max_steps))[:, None]
+            if self.age_gripper is not None:
+                x = torch.cat(parts, dim=-1)
+                out = self.mlp(x)
+                offset = self.age_gripper(torch.cat([x, age.expand(b, t, -1)], dim=-1))
+                return torch.cat([out[..., :-1], out[..., -1:] + offset], dim=-1)
+            parts.append(age.expand(b, t, -1))
         return self.mlp(torch.cat(parts, dim=-1))

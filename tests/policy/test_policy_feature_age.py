@@ -1,5 +1,6 @@
 """The vision head's feature-age input (model.feature_age_max_steps): its validation, what the head
-does with the age, and that stage 2 gives the fresh path age 0 and the stale path its drawn offset."""
+does with the age (the whole head, or with model.feature_age_scope "gripper" the gripper entry only),
+and that stage 2 gives the fresh path age 0 and the stale path its drawn offset."""
 
 from __future__ import annotations
 
@@ -54,6 +55,64 @@ def test_the_head_reads_the_age_clamped_to_its_maximum() -> None:
     plan = h.view(B, 8, 7, -1).mean(dim=2)
     parts = [plan, head.z_proj(z)[:, None].expand(B, 8, -1), head.age_embed(torch.full((B,), 1))[:, None].expand(B, 8, -1)]
     torch.testing.assert_close(by_age[1], head.mlp(torch.cat(parts, dim=-1)))
+
+
+GRIP_CFG = dataclasses.replace(AGE_CFG, feature_age_scope="gripper")
+
+
+def test_the_config_names_a_bad_age_scope() -> None:
+    with pytest.raises(ConfigError, match=r"feature_age_scope='arm' is invalid; valid: \['head', 'gripper'\]"):
+        dataclasses.replace(GRIP_CFG, feature_age_scope="arm")
+    with pytest.raises(ConfigError, match="feature_age_scope='gripper' needs feature_age_max_steps > 0"):
+        dataclasses.replace(GRIP_CFG, feature_age_max_steps=0)
+
+
+def test_a_gripper_scoped_age_moves_only_the_gripper_entry() -> None:
+    torch.manual_seed(0)
+    model = PolicyModel(GRIP_CFG).eval()
+    head = model.head
+    h, z = _head_inputs(GRIP_CFG)
+    # the MLP does not read the age; its offset net starts at zero: at init the age changes nothing
+    assert head.mlp.fc_in.in_features == 2 * GRIP_CFG.d_model
+    torch.testing.assert_close(model.act(h, z, None, torch.full((B,), 0)), model.act(h, z, None, torch.full((B,), 5)),
+                               rtol=0, atol=0)
+    with torch.no_grad():  # as after some training: the offset's last layer away from zero
+        head.age_gripper[-1].weight.normal_(generator=torch.Generator().manual_seed(2))
+    by_age = {a: model.act(h, z, None, torch.full((B,), a)) for a in (0, 1, 5, 9)}
+    for a in (1, 5):
+        torch.testing.assert_close(by_age[a][..., :-1], by_age[0][..., :-1], rtol=0, atol=0)  # positions: untouched
+        assert not torch.allclose(by_age[a][..., -1], by_age[0][..., -1])  # the gripper entry: moved
+    torch.testing.assert_close(by_age[9], by_age[5], rtol=0, atol=0)  # clamped to the maximum, as the head scope
+    # the gripper entry is the MLP's plus the offset from [MLP input; the age's embedding]
+    x = torch.cat([h.view(B, 8, 7, -1).mean(dim=2), head.z_proj(z)[:, None].expand(B, 8, -1)], dim=-1)
+    offset = head.age_gripper(torch.cat([x, head.age_embed(torch.full((B,), 1))[:, None].expand(B, 8, -1)], dim=-1))
+    torch.testing.assert_close(by_age[1][..., -1:], head.mlp(x)[..., -1:] + offset)
+
+
+def test_stage_two_trains_the_gripper_scoped_age() -> None:
+    model = PolicyModel(GRIP_CFG)
+    g = torch.Generator().manual_seed(0)
+    tok = torch.rand(B, 16, 320, generator=g) * 6
+    batch = Batch(tokens=tok, proprio=torch.randn(B, 8, generator=g), lang=torch.randn(B, 384, generator=g),
+                  target=torch.rand(B, 8, 7, generator=g) * 2 - 1, z=torch.rand(B, 1280, generator=g),
+                  stale_tokens=tok.flip(0), stale_proprio=torch.randn(B, 8, generator=g), frames=np.array([10, 11, 3, 40]),
+                  stale_frames=np.array([7, 10, 0, 35]))
+    loss, _, _ = forward_losses(model, batch, 0.5)
+    loss.backward()
+    # the zero-initialised last layer gets a gradient; through it, at the next step, the embedding will
+    assert model.head.age_gripper[-1].weight.grad.abs().sum() > 0
+
+
+def test_the_train_command_takes_the_age_scope(tmp_path, capsys) -> None:
+    from cloudedge.cli import build_parser
+
+    args = build_parser().parse_args(["train", "--config", "cloudedge_tail_ground", "--feature-age-scope", "gripper",
+                                      "--demos", str(tmp_path / "absent")])
+    assert args.handler(args) == 2  # the scope without the age input
+    assert "feature_age_scope='gripper' needs feature_age_max_steps > 0" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        build_parser().parse_args(["train", "--feature-age-scope", "arm"])
+    assert "invalid choice: 'arm'" in capsys.readouterr().err
 
 
 def test_the_head_refuses_a_missing_or_bad_age() -> None:

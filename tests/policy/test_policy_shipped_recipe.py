@@ -72,13 +72,13 @@ def test_the_shipped_stage_two_starts_from_the_shipped_stage_one() -> None:
 
 
 def test_only_the_shipped_stage_two_widens_the_window() -> None:
-    """W = 41 is the shipped stage 2's (and its feature-age variant's); every other preset keeps the
+    """W = 41 is the shipped stage 2's (and its two feature-age variants'); every other preset keeps the
     paper's W = 21."""
     assert SHIPPED_WINDOW == 41 and preset("cloudedge_tail_ground").window == SHIPPED_WINDOW
     from policy.config import PRESETS
 
     assert ({n for n, c in PRESETS.items() if c.window != TrainConfig.window}
-            == {"cloudedge_tail_ground", "cloudedge_tail_ground_age"})
+            == {"cloudedge_tail_ground", "cloudedge_tail_ground_age", "cloudedge_tail_ground_age_gripper"})
 
 
 def test_the_age_preset_is_the_shipped_recipe_plus_the_age_input() -> None:
@@ -88,3 +88,12 @@ def test_the_age_preset_is_the_shipped_recipe_plus_the_age_input() -> None:
     assert age.model.feature_age_max_steps == SHIPPED_WINDOW - 1 and shipped.model.feature_age_max_steps == 0
     assert dataclasses.replace(age, name=shipped.name, model=dataclasses.replace(age.model, feature_age_max_steps=0)) \
         == shipped
+
+
+def test_the_gripper_age_preset_is_the_age_preset_with_the_gripper_scope() -> None:
+    import dataclasses
+
+    grip, age = preset("cloudedge_tail_ground_age_gripper"), preset("cloudedge_tail_ground_age")
+    assert grip.model.feature_age_scope == "gripper" and age.model.feature_age_scope == "head"
+    assert dataclasses.replace(grip, name=age.name, model=dataclasses.replace(grip.model, feature_age_scope="head")) \
+        == age
