@@ -24,7 +24,7 @@ logger = logging.getLogger(__name__)
 PRESET_NAMES = ("single_path", "cloudedge", "ablate_no_vision", "ablate_large_encoder",
                 "ablate_fresh_only", "ablate_stale_only", "ablate_both", "cloudedge_edge_proprio",
                 "single_path_spatial", "cloudedge_spatial", "cloudedge_tail", "single_path_ground",
-                "cloudedge_tail_ground", "cloudedge_tail_ground_age")
+                "cloudedge_tail_ground", "cloudedge_tail_ground_age", "cloudedge_tail_ground_age_gripper")
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
