@@ -83,19 +83,10 @@ def sensitivities(model: Any, data: Any, frames: np.ndarray, tasks: np.ndarray, 
     return out
 
 
-def reliance(checkpoints: Sequence[Path], data_by_suite: dict[str, Any], delays: Sequence[int] = DELAYS,
-             labels: Sequence[str] | None = None) -> dict[str, Any]:
-    """S_h(d) and S_z(d) of each vision-head checkpoint on each suite's held-out demo states, and
-    their mean over the suites.  `data_by_suite`: suite → TrainData (evaluation.diagnose.load_suite_data);
-    `labels`: one row name per checkpoint (default: the training preset's name, made unique)."""
-    from evaluation.diagnose import unique_labels
-    from policy.checkpoint import load_checkpoint, read_config
+def load_vision_heads(checkpoints: Sequence[Path]) -> list[Any]:
+    """The checkpoints' models in eval mode; refuses (naming it) one without edge vision, which has no z_t."""
+    from policy.checkpoint import load_checkpoint
 
-    delays = [int(d) for d in delays]
-    if not delays or min(delays) < 0:
-        raise EvalConfigError(f"delays {delays}: need at least one, each >= 0")
-    if not data_by_suite:
-        raise EvalConfigError("no suite to measure on: give at least one suite's data")
     models = []
     for c in checkpoints:
         model = load_checkpoint(Path(c))[0].eval()
@@ -103,6 +94,26 @@ def reliance(checkpoints: Sequence[Path], data_by_suite: dict[str, Any], delays:
             raise EvalConfigError(f"--checkpoints {c}: not a vision head with edge vision "
                                   f"(head={model.cfg.head!r}); S_z needs the edge's image features")
         models.append(model)
+    return models
+
+
+def reliance(checkpoints: Sequence[Path], data_by_suite: dict[str, Any], delays: Sequence[int] = DELAYS,
+             labels: Sequence[str] | None = None, models: Sequence[Any] | None = None) -> dict[str, Any]:
+    """S_h(d) and S_z(d) of each vision-head checkpoint on each suite's held-out demo states, and
+    their mean over the suites.  `data_by_suite`: suite → TrainData (evaluation.diagnose.load_suite_data);
+    `labels`: one row name per checkpoint (default: the training preset's name, made unique); `models`:
+    the checkpoints already loaded by load_vision_heads (default: loaded here)."""
+    from evaluation.diagnose import unique_labels
+    from policy.checkpoint import read_config
+
+    delays = [int(d) for d in delays]
+    if not delays or min(delays) < 0:
+        raise EvalConfigError(f"delays {delays}: need at least one, each >= 0")
+    if not data_by_suite:
+        raise EvalConfigError("no suite to measure on: give at least one suite's data")
+    models = list(models) if models is not None else load_vision_heads(checkpoints)
+    if len(models) != len(checkpoints):
+        raise EvalConfigError(f"{len(models)} models for {len(checkpoints)} checkpoints")
     if labels is None:
         labels = unique_labels([(read_config(Path(c)).get("train", {}).get("name"), str(c)) for c in checkpoints])
     elif len(labels) != len(checkpoints):

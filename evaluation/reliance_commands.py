@@ -54,13 +54,14 @@ def _reliance(args: argparse.Namespace) -> int:
         import torch
 
         from evaluation.diagnose import load_suite_data
-        from evaluation.reliance import reliance, write_reliance
+        from evaluation.reliance import load_vision_heads, reliance, write_reliance
 
         torch.set_num_threads(args.threads)
         ckpts = [Path(c) for c in args.checkpoints]
+        models = load_vision_heads(ckpts)  # before the demos load: a wrong head fails in a second
         cache = Path(args.cache_dir) if args.cache_dir else None
         data = {s: load_suite_data(Path(args.demos), s, ckpts, cache) for s in suites}
-        result = reliance(ckpts, data, delays, labels)
+        result = reliance(ckpts, data, delays, labels, models)
         files = write_reliance(result, Path(args.out))
         if args.update_doc:
             from evaluation.report import publish

@@ -101,11 +101,16 @@ def test_a_real_head_and_its_zeroed_copy(tiny_checkpoints, data, tmp_path) -> No
     assert named["models"][0]["name"] == "zeroed"
 
 
-def test_a_head_without_edge_vision_is_refused(tiny_checkpoints, data) -> None:
+def test_a_head_without_edge_vision_is_refused(tiny_checkpoints, data, capsys, tmp_path) -> None:
+    from cloudedge.cli import main
     from evaluation.errors import EvalConfigError
 
     with pytest.raises(EvalConfigError, match="single_path.*not a vision head with edge vision"):
         hr.reliance([tiny_checkpoints["single_path"]], {"synthetic": data}, [0])
+    # the command refuses it before it loads any demos (there are none here)
+    assert main(["eval", "reliance", "--checkpoints", str(tiny_checkpoints["single_path"]),
+                 "--demos", str(tmp_path / "absent"), "--out", str(tmp_path / "out")]) == 2
+    assert "not a vision head with edge vision" in capsys.readouterr().err
 
 
 @pytest.mark.parametrize("argv, field", [(["--suites", "spatial,nope"], "--suites: unknown suite 'nope'"),
