@@ -63,3 +63,13 @@ def tiny_checkpoints(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path
             "cloudedge_map16_32": root / "cloudedge_map16_32",
             "cloudedge_edge_keypoints": root / "cloudedge_edge_keypoints", "cloudedge_age": root / "cloudedge_age",
             "root": root}
+
+
+@pytest.fixture(scope="session")
+def tiny_data(tiny_checkpoints: dict[str, Path]):
+    """The synthetic demos prepared for the tiny single-path and CloudEdge checkpoints (diagnose, reliance)."""
+    from policy.checkpoint import load_checkpoint
+    from policy.training import prepare_data
+
+    cfgs = [load_checkpoint(tiny_checkpoints[k])[0].cfg for k in ("single_path", "cloudedge")]
+    return prepare_data(make_demos(), cfgs, 2, cache_root=tiny_checkpoints["root"] / "cache", progress=False)

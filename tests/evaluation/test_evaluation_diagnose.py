@@ -9,9 +9,7 @@ import pytest
 import torch
 
 from evaluation.diagnose import diagnose, mean_ci95, plot_diagnostics, select_states, table_markdown
-from eval_synthetic import make_demos
 from policy.checkpoint import load_checkpoint, read_config, save_checkpoint
-from policy.training import prepare_data
 
 
 def test_mean_ci95_known_values() -> None:
@@ -21,9 +19,8 @@ def test_mean_ci95_known_values() -> None:
 
 
 @pytest.fixture(scope="module")
-def data(tiny_checkpoints):
-    cfgs = [load_checkpoint(tiny_checkpoints[k])[0].cfg for k in ("single_path", "cloudedge")]
-    return prepare_data(make_demos(), cfgs, 2, cache_root=tiny_checkpoints["root"] / "cache", progress=False)
+def data(tiny_data):
+    return tiny_data
 
 
 def test_hand_made_models(tiny_checkpoints, data, tmp_path) -> None:

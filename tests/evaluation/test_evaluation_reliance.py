@@ -68,13 +68,8 @@ def test_sensitivities_are_the_mean_change_when_one_input_is_swapped(monkeypatch
 
 
 @pytest.fixture(scope="module")
-def data(tiny_checkpoints):
-    from eval_synthetic import make_demos
-    from policy.checkpoint import load_checkpoint
-    from policy.training import prepare_data
-
-    cfgs = [load_checkpoint(tiny_checkpoints[k])[0].cfg for k in ("single_path", "cloudedge")]
-    return prepare_data(make_demos(), cfgs, 2, cache_root=tiny_checkpoints["root"] / "cache", progress=False)
+def data(tiny_data):
+    return tiny_data
 
 
 def test_a_real_head_and_its_zeroed_copy(tiny_checkpoints, data, tmp_path) -> None:
